@@ -1,0 +1,3 @@
+from skyseg_edge.cli import main
+
+raise SystemExit(main())

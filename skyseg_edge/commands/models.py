@@ -1,0 +1,129 @@
+"""List the segmentation models with their sizes, BN / LN layouts, FLOPs, output shapes and CPU latency.
+
+One row per model at the given input size: parameters, fp16 checkpoint bytes, BatchNorm layers
+and channels, LayerNorm layers, GFLOPs (2 per multiply-add, the published computation), the
+logits shape, SegFormer's stage token grids, and the median latency of several batch-1 forward
+passes with the given number of torch threads. `--json` prints a JSON list of objects instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "list the segmentation models: size, BN layout, FLOPs, output shape, CPU latency"
+
+DEFAULT_SIZE = "600x400"
+DEFAULT_CLASSES = 23
+DEFAULT_THREADS = 2
+DEFAULT_RUNS = 5
+#: Smallest side the models accept (`models.base.MIN_INPUT_SIDE`; kept here so --help stays torch-free).
+MIN_SIDE = 32
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'WIDTHxHEIGHT' (e.g. '600x400') -> (height, width); argparse type."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(part.strip().isdigit() for part in parts):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 600x400, got {text!r}")
+    width, height = (int(part) for part in parts)
+    if min(width, height) < MIN_SIDE:
+        raise argparse.ArgumentTypeError(f"both sides of {text!r} must be at least {MIN_SIDE} pixels")
+    return height, width
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--size", type=parse_size, default=parse_size(DEFAULT_SIZE), metavar="WIDTHxHEIGHT",
+                        help=f"input size (default {DEFAULT_SIZE})")
+    parser.add_argument("--classes", type=positive_int, default=DEFAULT_CLASSES,
+                        help=f"number of classes (default {DEFAULT_CLASSES})")
+    parser.add_argument("--threads", type=positive_int, default=DEFAULT_THREADS,
+                        help=f"torch threads (default {DEFAULT_THREADS})")
+    parser.add_argument("--runs", type=positive_int, default=DEFAULT_RUNS,
+                        help=f"timed forward passes per model, after one warm-up (default {DEFAULT_RUNS})")
+    parser.add_argument("--json", action="store_true", help="print a JSON list of objects instead of a table")
+
+
+def describe(name: str, size_hw: tuple[int, int], num_classes: int, runs: int) -> dict:
+    """The row of one model: sizes, layouts, FLOPs, shapes and median batch-1 latency."""
+    import os
+    import statistics
+    import tempfile
+    import time
+
+    import torch
+    from torch import nn
+
+    from skyseg_edge.models import bn_layout, count_flops, create, family, save_checkpoint
+
+    model = create(name, num_classes)
+    with tempfile.TemporaryDirectory() as directory:
+        path = os.path.join(directory, "model.pt")
+        save_checkpoint(path, model, class_names=[f"class_{i}" for i in range(num_classes)])
+        fp16_bytes = os.path.getsize(path)
+    layout = bn_layout(model)
+    pixel_values = torch.zeros((1, 3, *size_hw))
+    latencies_ms = []
+    with torch.inference_mode():
+        output = model(pixel_values)
+        for _ in range(runs):
+            start = time.perf_counter()
+            model(pixel_values)
+            latencies_ms.append((time.perf_counter() - start) * 1000.0)
+    return {
+        "name": name,
+        "params": sum(parameter.numel() for parameter in model.parameters()),
+        "fp16_bytes": fp16_bytes,
+        "bn_layers": len(layout.names),
+        "bn_channels": layout.total_channels,
+        "ln_layers": sum(isinstance(module, nn.LayerNorm) for module in model.modules()),
+        "gflops": round(count_flops(model, size_hw) / 1e9, 3),
+        "output_shape": list(output.logits.shape),
+        "stage_grids": [list(hw) for hw in output.stage_hw] if family(name) == "segformer" else None,
+        "latency_ms": round(statistics.median(latencies_ms), 1),
+    }
+
+
+def format_table(rows: list[dict], size_hw: tuple[int, int], threads: int) -> str:
+    header = (
+        "model", "params", "fp16 MB", "BN layers", "BN channels", "LN layers", "GFLOPs", "logits", "stage grids",
+        "latency ms",
+    )
+    lines = [[
+        row["name"],
+        f"{row['params']:,}",
+        f"{row['fp16_bytes'] / 1e6:.1f}",
+        str(row["bn_layers"]),
+        f"{row['bn_channels']:,}",
+        str(row["ln_layers"]),
+        f"{row['gflops']:.1f}",
+        "x".join(str(n) for n in row["output_shape"]),
+        " ".join(f"{h}x{w}" for h, w in row["stage_grids"]) if row["stage_grids"] else "-",
+        f"{row['latency_ms']:.1f}",
+    ] for row in rows]
+    widths = [max(len(cell) for cell in column) for column in zip(header, *lines)]
+    render = lambda cells: "  ".join(cell.ljust(width) for cell, width in zip(cells, widths)).rstrip()  # noqa: E731
+    title = f"input {size_hw[1]}x{size_hw[0]} (WxH), batch 1, {threads} threads; stage grids are HxW"
+    return "\n".join([title, render(header), *(render(line) for line in lines)])
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from skyseg_edge.models import MODEL_NAMES
+
+    torch.set_num_threads(args.threads)
+    rows = [describe(name, args.size, args.classes, args.runs) for name in MODEL_NAMES]
+    print(json.dumps(rows, indent=2) if args.json else format_table(rows, args.size, args.threads))
+    return 0

@@ -1,0 +1,34 @@
+"""Segmentation models of the SkySeg paper: SegFormer B0/B1/B2 (leader) and DeepLabv3+ / MobileNetV2 (followers).
+
+    model = create("segformer-b1", num_classes=23)
+    with torch.inference_mode():
+        out = model(image_to_tensor(image), output_attentions=True)  # SegmentationOutput
+
+Also: fp16 checkpoints with metadata (`save_checkpoint`, `load_checkpoint`), the BN layout the
+followers' BN-stat messages rely on (`bn_layout`), and FLOPs (`count_flops`).
+"""
+
+from skyseg_edge.models.base import SegmentationOutput
+from skyseg_edge.models.bn import BnLayout, bn_layout
+from skyseg_edge.models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from skyseg_edge.models.deeplab import IMAGE_POOLING_BN
+from skyseg_edge.models.factory import MODEL_NAMES, create, family
+from skyseg_edge.models.flops import count_flops
+from skyseg_edge.models.preprocess import IMAGENET_MEAN, IMAGENET_STD, image_to_tensor
+
+__all__ = [
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
+    "IMAGE_POOLING_BN",
+    "MODEL_NAMES",
+    "BnLayout",
+    "Checkpoint",
+    "SegmentationOutput",
+    "bn_layout",
+    "count_flops",
+    "create",
+    "family",
+    "image_to_tensor",
+    "load_checkpoint",
+    "save_checkpoint",
+]
