@@ -1,0 +1,71 @@
+"""Emulation of the onboard computer and the radio: a Jetson TX2 on a UAV link (DESIGN section 7).
+
+Each UAV process keeps two clocks. The wall clock is what this machine took; the device clock
+(`DeviceClock`) is what a TX2 on a UAV radio would have taken: forward passes advance it by the
+device profile's FLOP-calibrated latency (`DeviceProfile`, `--device`), messages by the link
+model (`LinkModel`, `--link`), and a received message moves it to the message's delivery time.
+
+- `device`: device profiles and the latency model; `flops_table` the stored FLOP counts,
+  `calibrate` the command that counts them and reports the errors against the paper.
+- `clock`: `DeviceClock`, `StageTime`, `FrameTimes`, pacing.
+- `link`: link profiles, their parser and the per-message scheduler; `shaper` delivers messages
+  at the modelled time in wall time; `kernel_check` compares the model with a tbf-shaped link.
+- `frame`: a frame's device-clock critical path, and a model-only prediction of one frame.
+- `throttle`: torch threads, core pinning, spreading processes over cores.
+- `options`: the command-line options.
+
+Importing this package needs neither torch nor zenoh.
+"""
+
+from skyseg_edge.emulation.clock import DeviceClock, FrameTimes, Pace, StageTime, transit_time
+from skyseg_edge.emulation.device import (
+    DEFAULT_DEVICE,
+    DEVICE_PROFILES,
+    DeviceProfile,
+    get_device_profile,
+    model_gflops,
+)
+from skyseg_edge.emulation.frame import FollowerPath, FramePrediction, critical_path_ms, predict_frame
+from skyseg_edge.emulation.link import (
+    DEFAULT_LINK,
+    LINK_PROFILES,
+    LinkModel,
+    LinkProfile,
+    Sharing,
+    Transfer,
+    parse_link_profile,
+)
+from skyseg_edge.emulation.options import EmulationSettings, add_emulation_arguments
+from skyseg_edge.emulation.shaper import RealTimeShaper
+from skyseg_edge.emulation.throttle import CpuShare, apply_cpu_share, spread_processes, thread_environment
+
+__all__ = [
+    "DEFAULT_DEVICE",
+    "DEFAULT_LINK",
+    "DEVICE_PROFILES",
+    "LINK_PROFILES",
+    "CpuShare",
+    "DeviceClock",
+    "DeviceProfile",
+    "EmulationSettings",
+    "FollowerPath",
+    "FramePrediction",
+    "FrameTimes",
+    "LinkModel",
+    "LinkProfile",
+    "Pace",
+    "RealTimeShaper",
+    "Sharing",
+    "StageTime",
+    "Transfer",
+    "add_emulation_arguments",
+    "apply_cpu_share",
+    "critical_path_ms",
+    "get_device_profile",
+    "model_gflops",
+    "parse_link_profile",
+    "predict_frame",
+    "spread_processes",
+    "thread_environment",
+    "transit_time",
+]
