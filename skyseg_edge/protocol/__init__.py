@@ -1,0 +1,46 @@
+"""Wire format: PatchRequest, RefinementResult and BnStats; `encode` / `decode` with validation.
+
+    payload = encode(message, swarm="skyseg", sender="follower-2", sent_device_ms=...)
+    envelope = decode(payload, expected_type=RefinementResult, num_classes=23)
+    envelope.message.labels  # int16 (H, W), a read-only view on `payload`
+
+The byte layout is in docs/wire-format.md.
+"""
+
+from skyseg_edge.protocol.codec import (
+    DEFAULT_MAX_HW,
+    SCHEMA_VERSION,
+    DecodeError,
+    Envelope,
+    decode,
+    encode,
+)
+from skyseg_edge.protocol.contents import MAX_BN_CHANNELS
+from skyseg_edge.protocol.messages import (
+    BN_BYTES_PER_CHANNEL,
+    MESSAGE_TYPES,
+    PAPER_BN_CHANNELS,
+    RESULT_BYTES_PER_PIXEL,
+    BnStats,
+    Message,
+    PatchRequest,
+    RefinementResult,
+)
+
+__all__ = [
+    "BN_BYTES_PER_CHANNEL",
+    "DEFAULT_MAX_HW",
+    "MAX_BN_CHANNELS",
+    "MESSAGE_TYPES",
+    "PAPER_BN_CHANNELS",
+    "RESULT_BYTES_PER_PIXEL",
+    "SCHEMA_VERSION",
+    "BnStats",
+    "DecodeError",
+    "Envelope",
+    "Message",
+    "PatchRequest",
+    "RefinementResult",
+    "decode",
+    "encode",
+]

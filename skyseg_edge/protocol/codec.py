@@ -1,0 +1,276 @@
+"""Encode a message into one Zenoh payload and decode it back, checking everything.
+
+Payload layout (docs/wire-format.md has it byte by byte):
+
+    [msgpack map: the header][0-7 zero bytes to a multiple of 8][data section: the arrays]
+
+The header names each array's dtype, shape, byte offset (relative to the data section) and byte
+size. The data section holds the arrays back to back, little-endian, C order, largest item size
+first, so every array starts at a multiple of its item size. Decoding builds the arrays with
+`np.frombuffer` on the payload itself: no array is copied.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import time
+from collections.abc import Iterator
+
+import msgpack
+import numpy as np
+
+from skyseg_edge.protocol import contents
+from skyseg_edge.protocol.fields import as_float, as_int, as_sequence, as_text
+from skyseg_edge.protocol.messages import (
+    MESSAGE_TYPES,
+    BnStats,
+    Message,
+    PatchRequest,
+    RefinementResult,
+)
+
+#: Bumped on any change of the header fields, the body fields or the data layout.
+SCHEMA_VERSION = 1
+#: The data section starts at a multiple of this, so 8-byte items would be aligned too.
+DATA_ALIGN_BYTES = 8
+#: Largest header accepted; a result header with a dozen timings is about 400 bytes.
+MAX_HEADER_BYTES = 4096
+#: Longest swarm or sender name.
+MAX_NAME_CHARS = 128
+#: Default largest (height, width) of a result or a requested capture.
+DEFAULT_MAX_HW = (4096, 4096)
+
+HEADER_FIELDS = frozenset(
+    {
+        "schema_version",
+        "msg_type",
+        "swarm",
+        "sender",
+        "frame_id",
+        "sent_wall_ns",
+        "sent_device_ms",
+        "body",
+        "arrays",
+    }
+)
+ARRAY_FIELDS = frozenset({"dtype", "shape", "offset", "nbytes"})
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message of this schema; the message says what was wrong."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Envelope:
+    """A decoded payload: the header's common fields and the message.
+
+    `payload_bytes` is the whole payload (header included), `data_bytes` the arrays only.
+    """
+
+    swarm: str
+    sender: str
+    sent_wall_ns: int
+    sent_device_ms: float
+    payload_bytes: int
+    data_bytes: int
+    message: Message
+
+
+def _body_fields(cls: type[Message]) -> list[str]:
+    """Fields that travel in the header's `body`: all but `frame_id` and the arrays."""
+    return [f.name for f in dataclasses.fields(cls) if f.name != "frame_id" and f.name not in cls.ARRAYS]
+
+
+def encode(message: Message, *, swarm: str, sender: str, sent_device_ms: float = 0.0) -> bytes:
+    """One payload for `message`, sent by `sender` in `swarm`, stamped with the wall clock now
+    and `sent_device_ms` on the emulated device clock."""
+    arrays = [np.ascontiguousarray(getattr(message, name)) for name in message.ARRAYS]
+    descriptors = {}
+    offset = 0
+    for name, array in zip(message.ARRAYS, arrays):
+        descriptors[name] = {
+            "dtype": array.dtype.str,
+            "shape": list(array.shape),
+            "offset": offset,
+            "nbytes": array.nbytes,
+        }
+        offset += array.nbytes
+    header = {
+        "schema_version": SCHEMA_VERSION,
+        "msg_type": message.MSG_TYPE,
+        "swarm": as_text(swarm, "swarm", max_chars=MAX_NAME_CHARS),
+        "sender": as_text(sender, "sender", max_chars=MAX_NAME_CHARS),
+        "frame_id": message.frame_id,
+        "sent_wall_ns": time.time_ns(),
+        "sent_device_ms": as_float(sent_device_ms, "sent_device_ms", minimum=0.0),
+        "body": {name: getattr(message, name) for name in _body_fields(type(message))},
+        "arrays": descriptors,
+    }
+    packed = msgpack.packb(header)
+    if len(packed) > MAX_HEADER_BYTES:
+        raise ValueError(f"header is {len(packed)} bytes, at most {MAX_HEADER_BYTES} allowed")
+    padding = bytes(-len(packed) % DATA_ALIGN_BYTES)
+    return b"".join([packed, padding, *(array.data for array in arrays)])
+
+
+@contextlib.contextmanager
+def _as_decode_error(context: str) -> Iterator[None]:
+    """Re-raise a field's TypeError/ValueError as a DecodeError naming `context`."""
+    try:
+        yield
+    except DecodeError:
+        raise
+    except (TypeError, ValueError) as error:
+        raise DecodeError(f"{context}: {error}") from None
+
+
+def _read_header(payload: memoryview) -> tuple[dict, int]:
+    """The header map and the offset where the data section starts."""
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=MAX_HEADER_BYTES)
+    unpacker.feed(payload[:MAX_HEADER_BYTES])
+    try:
+        header = unpacker.unpack()
+    except msgpack.OutOfData:
+        raise DecodeError(
+            f"header is truncated or longer than {MAX_HEADER_BYTES} bytes ({len(payload)}-byte payload)"
+        ) from None
+    except Exception as error:  # msgpack raises several unrelated types on malformed input
+        raise DecodeError(f"header is not msgpack: {type(error).__name__}: {error}") from None
+    if not isinstance(header, dict):
+        raise DecodeError(f"header is a msgpack {type(header).__name__}, not a map")
+    header_end = unpacker.tell()
+    data_start = header_end + (-header_end % DATA_ALIGN_BYTES)
+    if data_start > len(payload):
+        raise DecodeError(f"payload ends inside the header padding ({len(payload)} bytes)")
+    if any(payload[header_end:data_start]):
+        raise DecodeError("header padding is not zero")
+    return header, data_start
+
+
+def _check_keys(mapping: object, expected: frozenset[str] | set[str], what: str) -> dict:
+    if not isinstance(mapping, dict):
+        raise DecodeError(f"{what} must be a map, got {type(mapping).__name__}")
+    missing = sorted(expected - mapping.keys())
+    unknown = sorted(map(repr, mapping.keys() - expected))
+    if missing or unknown:
+        raise DecodeError(f"{what}: missing fields {missing}, unknown fields [{', '.join(unknown)}]")
+    return mapping
+
+
+def _message_class(header: dict, expected_type: type[Message] | None) -> type[Message]:
+    version = header["schema_version"]
+    if type(version) is not int or version != SCHEMA_VERSION:
+        raise DecodeError(f"unknown schema version {version!r} (this build reads {SCHEMA_VERSION})")
+    msg_type = header["msg_type"]
+    if not isinstance(msg_type, str) or msg_type not in MESSAGE_TYPES:
+        raise DecodeError(f"unknown message type {msg_type!r}")
+    cls = MESSAGE_TYPES[msg_type]
+    if expected_type is not None and cls is not expected_type:
+        raise DecodeError(f"expected a {expected_type.MSG_TYPE} message, got {msg_type}")
+    return cls
+
+
+def _array_views(
+    cls: type[Message],
+    descriptors: object,
+    payload: bytes | bytearray,
+    data_start: int,
+) -> dict[str, np.ndarray]:
+    """Zero-copy views of the arrays described in the header, checked against the data."""
+    _check_keys(descriptors, set(cls.ARRAYS), "arrays")
+    data_bytes = len(payload) - data_start
+    layout = []
+    for name, (dtype, ndim) in cls.ARRAYS.items():
+        descriptor = _check_keys(descriptors[name], ARRAY_FIELDS, f"arrays.{name}")
+        if descriptor["dtype"] != dtype.str:
+            raise DecodeError(f"arrays.{name}: dtype {descriptor['dtype']!r}, expected {dtype.str!r}")
+        with _as_decode_error(f"arrays.{name}"):
+            sizes = as_sequence(descriptor["shape"], "shape", ndim)
+            shape = tuple(as_int(n, f"shape[{i}]", minimum=1) for i, n in enumerate(sizes))
+            offset = as_int(descriptor["offset"], "offset")
+            nbytes = as_int(descriptor["nbytes"], "nbytes")
+        if nbytes != math.prod(shape) * dtype.itemsize:
+            raise DecodeError(f"arrays.{name}: shape {shape} of {dtype.str} is not {nbytes} bytes")
+        if offset % dtype.itemsize:
+            raise DecodeError(f"arrays.{name}: offset {offset} is not aligned to {dtype.itemsize} bytes")
+        layout.append((offset, nbytes, name, dtype, shape))
+    layout.sort()
+    end = 0
+    for offset, nbytes, name, _, _ in layout:
+        if offset != end:
+            raise DecodeError(f"arrays.{name}: starts at {offset}, expected {end} (gap or overlap)")
+        end = offset + nbytes
+    if end != data_bytes:
+        problem = "truncated" if data_bytes < end else "followed by trailing bytes"
+        raise DecodeError(f"data section is {problem}: {data_bytes} bytes, header describes {end}")
+    return {
+        name: np.frombuffer(payload, dtype, math.prod(shape), data_start + offset).reshape(shape)
+        for offset, _, name, dtype, shape in layout
+    }
+
+
+def decode(
+    payload: bytes | bytearray,
+    *,
+    expected_type: type[Message] | None = None,
+    num_classes: int | None = None,
+    bn_fingerprint: str | None = None,
+    bn_channels: int | None = None,
+    max_hw: tuple[int, int] = DEFAULT_MAX_HW,
+) -> Envelope:
+    """The message in `payload`, fully checked; raises `DecodeError` and nothing else.
+
+    `expected_type` rejects other message types. `num_classes` bounds result labels to
+    [0, num_classes). `bn_fingerprint` and `bn_channels` must match a BnStats' layout when given.
+    `max_hw` = (height, width) bounds results and requested captures. The returned arrays are
+    read-only views on `payload` (writable if `payload` is a bytearray).
+    """
+    if not isinstance(payload, (bytes, bytearray)):
+        raise DecodeError(f"payload must be bytes, got {type(payload).__name__}")
+    header, data_start = _read_header(memoryview(payload))
+    _check_keys(header, HEADER_FIELDS, "header")
+    cls = _message_class(header, expected_type)
+    with _as_decode_error("header"):
+        swarm = as_text(header["swarm"], "swarm", max_chars=MAX_NAME_CHARS)
+        sender = as_text(header["sender"], "sender", max_chars=MAX_NAME_CHARS)
+        frame_id = as_int(header["frame_id"], "frame_id")
+        sent_wall_ns = as_int(header["sent_wall_ns"], "sent_wall_ns")
+        sent_device_ms = as_float(header["sent_device_ms"], "sent_device_ms", minimum=0.0)
+    arrays = _array_views(cls, header["arrays"], payload, data_start)
+    body = _check_keys(header["body"], set(_body_fields(cls)), f"{cls.MSG_TYPE} body")
+    with _as_decode_error(f"{cls.MSG_TYPE}"):
+        message = cls(frame_id=frame_id, **body, **arrays)
+        _check_contents(
+            message,
+            num_classes=num_classes,
+            bn_fingerprint=bn_fingerprint,
+            bn_channels=bn_channels,
+            max_hw=max_hw,
+        )
+    return Envelope(
+        swarm=swarm,
+        sender=sender,
+        sent_wall_ns=sent_wall_ns,
+        sent_device_ms=sent_device_ms,
+        payload_bytes=len(payload),
+        data_bytes=message.data_bytes,
+        message=message,
+    )
+
+
+def _check_contents(
+    message: Message,
+    *,
+    num_classes: int | None,
+    bn_fingerprint: str | None,
+    bn_channels: int | None,
+    max_hw: tuple[int, int],
+) -> None:
+    if isinstance(message, PatchRequest):
+        contents.check_patch_request(message, max_hw=max_hw)
+    elif isinstance(message, RefinementResult):
+        contents.check_result(message, num_classes=num_classes, max_hw=max_hw)
+    elif isinstance(message, BnStats):
+        contents.check_bnstats(message, fingerprint=bn_fingerprint, channels=bn_channels)

@@ -1,0 +1,170 @@
+"""Zenoh configuration, decided in one place and overridable from the environment.
+
+Precedence, lowest first: project defaults < JSON5 config file < environment variables <
+explicit values (the command line). A setting left `None` here is "not set at this layer".
+
+Project defaults: mode `peer`, listen on `tcp/127.0.0.1:0` (loopback, any free port), gossip
+scouting on, no connect endpoints. Two Zenoh features are forced off whatever the file says,
+unless an environment variable allows them (then the file, or Zenoh's own default, decides):
+- multicast scouting (`SKYSEG_ZENOH_ALLOW_MULTICAST=1`): it would send beyond loopback;
+- shared memory (`SKYSEG_ZENOH_ALLOW_SHM=1`): Zenoh 1.10 enables it by default and then carries
+  large payloads between processes of one host through 16 MiB pools in /dev/shm. A UAV's radio
+  never can, the pools of a killed process stay behind, and Docker's default /dev/shm is 64 MiB.
+
+Environment variables:
+    SKYSEG_ZENOH_MODE             peer | client | router
+    SKYSEG_ZENOH_LISTEN           comma-separated endpoints, e.g. tcp/127.0.0.1:7447
+    SKYSEG_ZENOH_CONNECT          comma-separated endpoints
+    SKYSEG_ZENOH_CONFIG           path of a JSON5 Zenoh config file
+    SKYSEG_ZENOH_ALLOW_MULTICAST  1 to let multicast scouting follow the file / Zenoh default
+    SKYSEG_ZENOH_ALLOW_SHM        1 to let shared memory follow the file / Zenoh default
+An empty variable counts as unset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import socket
+from collections.abc import Mapping, Sequence
+
+import zenoh
+
+ENV_MODE = "SKYSEG_ZENOH_MODE"
+ENV_LISTEN = "SKYSEG_ZENOH_LISTEN"
+ENV_CONNECT = "SKYSEG_ZENOH_CONNECT"
+ENV_CONFIG = "SKYSEG_ZENOH_CONFIG"
+ENV_ALLOW_MULTICAST = "SKYSEG_ZENOH_ALLOW_MULTICAST"
+ENV_ALLOW_SHM = "SKYSEG_ZENOH_ALLOW_SHM"
+
+MODES = ("peer", "client", "router")
+DEFAULT_MODE = "peer"
+#: Loopback only, any free port: a node that is only dialled out from still accepts peers
+#: that gossip discovered, and nothing listens on an outside interface.
+DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
+LOOPBACK_HOST = "127.0.0.1"
+
+
+def loopback_endpoint(port: int) -> str:
+    """The Zenoh endpoint `tcp/127.0.0.1:<port>`."""
+    return f"tcp/{LOOPBACK_HOST}:{port}"
+
+
+def free_loopback_ports(count: int) -> list[int]:
+    """`count` distinct TCP ports free on 127.0.0.1 right now (bound together, then released)."""
+    sockets = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(count)]
+    try:
+        for sock in sockets:
+            sock.bind((LOOPBACK_HOST, 0))
+        return [sock.getsockname()[1] for sock in sockets]
+    finally:
+        for sock in sockets:
+            sock.close()
+
+
+def _endpoints(value: Sequence[str] | None, name: str) -> tuple[str, ...] | None:
+    if value is None:
+        return None
+    if isinstance(value, str):
+        raise TypeError(f"{name} must be a sequence of endpoints, not a string")
+    endpoints = tuple(value)
+    for endpoint in endpoints:
+        if not isinstance(endpoint, str) or "/" not in endpoint:
+            raise ValueError(f"{name}: {endpoint!r} is not an endpoint like tcp/127.0.0.1:7447")
+    return endpoints
+
+
+def _split_env(environ: Mapping[str, str], name: str) -> tuple[str, ...] | None:
+    value = environ.get(name, "").strip()
+    if not value:
+        return None
+    return tuple(part.strip() for part in value.split(",") if part.strip())
+
+
+def _read_config_file(path: str) -> zenoh.Config:
+    try:
+        return zenoh.Config.from_file(path)
+    except zenoh.ZError as error:
+        raise ValueError(f"cannot read Zenoh config file {path}: {error}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class ZenohSettings:
+    """How a node joins the Zenoh network; `to_zenoh_config()` turns it into a `zenoh.Config`.
+
+    `None` means "not set here": the config file's value, else the project default.
+    """
+
+    mode: str | None = None
+    listen: tuple[str, ...] | None = None
+    connect: tuple[str, ...] | None = None
+    config_file: str | None = None
+    gossip: bool | None = None
+    allow_multicast: bool = False
+    allow_shared_memory: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode is not None and self.mode not in MODES:
+            raise ValueError(f"Zenoh mode must be one of {MODES}, got {self.mode!r}")
+        object.__setattr__(self, "listen", _endpoints(self.listen, "listen"))
+        object.__setattr__(self, "connect", _endpoints(self.connect, "connect"))
+
+    @classmethod
+    def from_env(
+        cls,
+        base: ZenohSettings | None = None,
+        environ: Mapping[str, str] = os.environ,
+    ) -> ZenohSettings:
+        """`base` (default: all unset) with the SKYSEG_ZENOH_* variables that are set on top."""
+        base = base or cls()
+        return dataclasses.replace(
+            base,
+            mode=environ.get(ENV_MODE, "").strip() or base.mode,
+            listen=_split_env(environ, ENV_LISTEN) or base.listen,
+            connect=_split_env(environ, ENV_CONNECT) or base.connect,
+            config_file=environ.get(ENV_CONFIG, "").strip() or base.config_file,
+            allow_multicast=base.allow_multicast or environ.get(ENV_ALLOW_MULTICAST, "").strip() == "1",
+            allow_shared_memory=base.allow_shared_memory or environ.get(ENV_ALLOW_SHM, "").strip() == "1",
+        )
+
+    def with_overrides(
+        self,
+        *,
+        mode: str | None = None,
+        listen: Sequence[str] | None = None,
+        connect: Sequence[str] | None = None,
+        config_file: str | None = None,
+    ) -> ZenohSettings:
+        """These settings with the given explicit (command-line) values on top; `None` keeps."""
+        changes = {"mode": mode, "listen": listen, "connect": connect, "config_file": config_file}
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def to_zenoh_config(self) -> zenoh.Config:
+        """The session config: the file (if any), the set values and the defaults on top of it,
+        multicast scouting and shared memory off unless allowed."""
+        config = _read_config_file(self.config_file) if self.config_file else zenoh.Config()
+        builtin = zenoh.Config()
+
+        def file_sets(key: str) -> bool:
+            return config.get_json(key) != builtin.get_json(key)
+
+        def put(key: str, value: object) -> None:
+            try:
+                config.insert_json5(key, json.dumps(value))
+            except zenoh.ZError as error:
+                raise ValueError(f"invalid Zenoh setting {key} = {value!r}: {error}") from None
+
+        if self.mode is not None or not file_sets("mode"):
+            put("mode", self.mode or DEFAULT_MODE)
+        if self.listen is not None or not file_sets("listen/endpoints"):
+            put("listen/endpoints", list(self.listen if self.listen is not None else DEFAULT_LISTEN))
+        if self.connect is not None:
+            put("connect/endpoints", list(self.connect))
+        if self.gossip is not None or not file_sets("scouting/gossip/enabled"):
+            put("scouting/gossip/enabled", True if self.gossip is None else self.gossip)
+        if not self.allow_multicast:
+            put("scouting/multicast/enabled", False)
+        if not self.allow_shared_memory:
+            put("transport/shared_memory/enabled", False)
+        return config

@@ -1,0 +1,302 @@
+"""`Transport`: one node's Zenoh session, the only place in the project that opens one.
+
+A node opens a Transport, subscribes to its keys (samples go to the node's own queue),
+announces itself with a liveliness token, sends messages, decodes what it takes from its queue,
+and closes the Transport on exit:
+
+    inbox = queue.Queue()
+    with stop_on_signals() as stop, Transport(settings, swarm="skyseg", role="follower", node_id=2) as t:
+        t.subscribe_patch_requests(inbox)
+        t.subscribe_liveliness(inbox)
+        t.announce()
+        while not stop.is_set():
+            item = inbox.get(timeout=0.1)          # (queue.Empty handling left out)
+            if isinstance(item, LivelinessEvent): ...
+            elif (envelope := t.decode(item, max_hw=...)) is not None: ...
+            t.send_result(result, sent_device_ms=...)
+
+Every outgoing payload goes through `Transport._put` and every incoming sample through
+`Transport._on_sample`: the two places where a radio-link model can delay or drop messages.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import queue
+import threading
+import time
+
+import zenoh
+
+from skyseg_edge.protocol import (
+    DEFAULT_MAX_HW,
+    BnStats,
+    DecodeError,
+    Envelope,
+    Message,
+    PatchRequest,
+    RefinementResult,
+    decode,
+    encode,
+)
+from skyseg_edge.transport import keys
+from skyseg_edge.transport.config import ZenohSettings
+from skyseg_edge.transport.counters import RECEIVED, SENT, ByteCounters
+from skyseg_edge.transport.inbox import Received
+from skyseg_edge.transport.liveliness import AliveNodes
+
+log = logging.getLogger(__name__)
+
+#: Message class carried on each data key kind.
+_MESSAGE_CLASS_OF_KIND: dict[str, type[Message]] = {
+    keys.PATCH: PatchRequest,
+    keys.RESULT: RefinementResult,
+    keys.BNSTATS: BnStats,
+}
+#: Key kinds whose payloads are large (multi-fragment): they must never be dropped under load.
+_LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS})
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    """A Zenoh session for `settings`; raises ConnectionError if Zenoh refuses it."""
+    config = settings.to_zenoh_config()
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as error:
+        raise ConnectionError(
+            f"cannot open a Zenoh session (listen {config.get_json('listen/endpoints')}, "
+            f"connect {config.get_json('connect/endpoints')}): {error}"
+        ) from None
+
+
+def declare_publisher(session: zenoh.Session, key: str, *, large: bool) -> zenoh.Publisher:
+    """Large payloads BLOCK (DROP loses multi-fragment messages under load); small control
+    messages DROP and go express (unbatched), so they never wait behind a large one."""
+    if large:
+        return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+
+
+def _check_addressing(parsed: keys.ParsedKey, envelope: Envelope) -> None:
+    """The key a payload came on must agree with its header and message."""
+    message = envelope.message
+    if envelope.swarm != parsed.swarm:
+        raise DecodeError(f"swarm {envelope.swarm!r} in the header, {parsed.swarm!r} in the key")
+    if isinstance(message, BnStats):
+        if parsed.ids[1] != message.sender_id:
+            raise DecodeError(f"BN stats of follower {message.sender_id} on key from {parsed.ids[1]}")
+    elif parsed.ids[0] != message.follower_id:
+        raise DecodeError(f"message for follower {message.follower_id} on key for {parsed.ids[0]}")
+
+
+class Transport:
+    """One node's session: typed sends, subscriptions into a queue, liveliness, byte counters.
+
+    `role` is `leader` or `follower`, `node_id` the follower id (0 for the leader), and
+    `node_name` the sender name in headers and link counters (default `leader` /
+    `follower-<id>`). Thread-safe; close it (or use it as a context manager).
+    """
+
+    def __init__(
+        self,
+        settings: ZenohSettings,
+        *,
+        swarm: str,
+        role: str,
+        node_id: int,
+        node_name: str | None = None,
+    ) -> None:
+        self._alive_key = keys.alive_key(swarm, role, node_id)  # validates all three
+        self.swarm = swarm
+        self.role = role
+        self.node_id = node_id
+        self.node_name = node_name or keys.node_name(role, node_id)
+        self.counters = ByteCounters()
+        self._alive = AliveNodes((role, node_id), self.counters)
+        self._lock = threading.Lock()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list[zenoh.Subscriber] = []
+        self._token: zenoh.LivelinessToken | None = None
+        self._closed = False
+        self._session = open_session(settings)
+        try:
+            self._subscribers.append(
+                self._session.liveliness().declare_subscriber(
+                    keys.all_alive(self.swarm), self._on_liveliness, history=True
+                )
+            )
+        except BaseException:
+            self._session.close()
+            raise
+
+    # -- lifecycle -----------------------------------------------------------------------
+
+    def announce(self) -> None:
+        """Declare this node's liveliness token. Call it after subscribing, so a peer that sees
+        the node alive also finds its subscriptions. Idempotent."""
+        with self._lock:
+            self._check_open()
+            if self._token is None:
+                self._token = self._session.liveliness().declare_token(self._alive_key)
+
+    def close(self) -> None:
+        """Close the session (token, subscriptions and publishers go with it). Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._session.close()
+
+    def __enter__(self) -> Transport:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # -- sending -------------------------------------------------------------------------
+
+    def send_patch_request(self, request: PatchRequest, *, sent_device_ms: float = 0.0) -> int:
+        """Send `request` to follower `request.follower_id`; returns the payload bytes."""
+        key = keys.patch_key(self.swarm, request.follower_id)
+        receiver = keys.node_name(keys.FOLLOWER, request.follower_id)
+        return self._send(key, request, receiver=receiver, sent_device_ms=sent_device_ms)
+
+    def send_result(self, result: RefinementResult, *, sent_device_ms: float = 0.0) -> int:
+        """Send `result` to the leader; returns the payload bytes."""
+        key = keys.result_key(self.swarm, result.follower_id)
+        return self._send(key, result, receiver=keys.LEADER, sent_device_ms=sent_device_ms)
+
+    def send_bnstats(self, to_id: int, stats: BnStats, *, sent_device_ms: float = 0.0) -> int:
+        """Send `stats` to follower `to_id` (one put per peer); returns the payload bytes."""
+        key = keys.bnstats_key(self.swarm, to_id, stats.sender_id)
+        receiver = keys.node_name(keys.FOLLOWER, to_id)
+        return self._send(key, stats, receiver=receiver, sent_device_ms=sent_device_ms)
+
+    def wait_for_subscribers(self, key: str, timeout_s: float) -> bool:
+        """Wait until some subscriber matches `key` (a key built by `keys`); False on timeout."""
+        publisher = self._publisher(key)
+        deadline = time.monotonic() + timeout_s
+        while not publisher.matching_status.matching:  # an object, not the bool the stub says
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def _send(self, key: str, message: Message, *, receiver: str, sent_device_ms: float) -> int:
+        payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms)
+        self._put(key, payload)
+        self.counters.record(
+            SENT,
+            message.MSG_TYPE,
+            sender=self.node_name,
+            receiver=receiver,
+            frame_id=message.frame_id,
+            data_bytes=message.data_bytes,
+            payload_bytes=len(payload),
+        )
+        return len(payload)
+
+    def _put(self, key: str, payload: bytes) -> None:
+        """Every outgoing payload passes here."""
+        self._publisher(key).put(payload)
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        with self._lock:
+            self._check_open()
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                large = keys.parse_key(key).kind in _LARGE_KINDS
+                publisher = declare_publisher(self._session, key, large=large)
+                self._publishers[key] = publisher
+            return publisher
+
+    # -- receiving -----------------------------------------------------------------------
+
+    def subscribe_patch_requests(self, inbox: queue.Queue) -> None:
+        """Patch requests addressed to this follower go to `inbox` as `Received`."""
+        self._subscribe(keys.patch_key(self.swarm, self.node_id), keys.PATCH, inbox)
+
+    def subscribe_results(self, inbox: queue.Queue) -> None:
+        """Results of every follower go to `inbox` as `Received`."""
+        self._subscribe(keys.all_results(self.swarm), keys.RESULT, inbox)
+
+    def subscribe_bnstats(self, inbox: queue.Queue) -> None:
+        """BN stats addressed to this follower go to `inbox` as `Received`."""
+        self._subscribe(keys.bnstats_to(self.swarm, self.node_id), keys.BNSTATS, inbox)
+
+    def subscribe_liveliness(self, inbox: queue.Queue) -> None:
+        """`LivelinessEvent`s go to `inbox`: `joined` for each node alive now, then changes."""
+        self._alive.add_inbox(inbox)
+
+    def alive_followers(self) -> set[int]:
+        """Ids of the followers whose liveliness token is present, this node excluded."""
+        return self._alive.followers()
+
+    def decode(
+        self,
+        received: Received,
+        *,
+        num_classes: int | None = None,
+        bn_fingerprint: str | None = None,
+        bn_channels: int | None = None,
+        max_hw: tuple[int, int] = DEFAULT_MAX_HW,
+    ) -> Envelope | None:
+        """The checked message of `received` (see `protocol.decode` for the checks), counted as
+        received; None, counted as malformed and logged, if it is invalid."""
+        parsed = keys.parse_key(received.key)
+        try:
+            envelope = decode(
+                received.payload,
+                expected_type=_MESSAGE_CLASS_OF_KIND[parsed.kind],
+                num_classes=num_classes,
+                bn_fingerprint=bn_fingerprint,
+                bn_channels=bn_channels,
+                max_hw=max_hw,
+            )
+            _check_addressing(parsed, envelope)
+        except DecodeError as error:
+            self.counters.record_malformed(parsed.kind)
+            log.warning("dropped a malformed %s on %s: %s", parsed.kind, received.key, error)
+            return None
+        message = envelope.message
+        self.counters.record(
+            RECEIVED,
+            message.MSG_TYPE,
+            sender=envelope.sender,
+            receiver=self.node_name,
+            frame_id=message.frame_id,
+            data_bytes=envelope.data_bytes,
+            payload_bytes=envelope.payload_bytes,
+        )
+        return envelope
+
+    def _subscribe(self, key_expr: str, kind: str, inbox: queue.Queue) -> None:
+        callback = functools.partial(self._on_sample, kind, inbox)
+        with self._lock:
+            self._check_open()
+            self._subscribers.append(self._session.declare_subscriber(key_expr, callback))
+
+    def _on_sample(self, kind: str, inbox: queue.Queue, sample: zenoh.Sample) -> None:
+        """Every incoming data sample passes here, on a Zenoh thread: copy out, never block."""
+        received_wall_ns = time.time_ns()
+        key = str(sample.key_expr)
+        try:
+            if keys.parse_key(key).kind != kind:
+                raise ValueError(f"not a {kind} key")
+        except ValueError as error:
+            self.counters.record_malformed(kind)
+            log.warning("dropped a sample on unexpected key %s: %s", key, error)
+            return
+        try:
+            inbox.put_nowait(Received(key, sample.payload.to_bytes(), received_wall_ns))
+        except queue.Full:
+            self.counters.record_dropped(kind)
+            log.warning("dropped a %s on %s: the node's queue is full", kind, key)
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        self._alive.update(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"the transport of {self.node_name} is closed")
