@@ -1,0 +1,231 @@
+"""Patch selection on the leader: which cells of the selection grid the followers refine.
+
+The paper's attention-based selection (section "Attention-Based Image Patch Selection"):
+
+1. every Transformer block's attention map becomes one score per query token on its stage grid
+   (`token_scores`, see below for how);
+2. channel-level merge: the two blocks of a stage are averaged;
+3. patch-level merge: the first three stage maps are average-pooled to the last stage's grid;
+4. weighted sum with w = (0.1, 0.2, 0.3, 0.4);
+5. average pooling to the selection grid (2x2 by default) and the top-k cells, k = the number of
+   followers available.
+
+Average pooling here is area pooling (`area_pool`): each output cell is the mean of the input
+tokens weighted by how much of the cell they cover. It equals the paper's 8x8 / 4x4 / 2x2
+windows where grids divide evenly, and stays exact where they do not (at 600x400 the stage grids
+are 100x150, 50x75, 25x38 and 13x19, which do not).
+
+Per-token scores. A block's attention `A` has shape (heads, queries, keys): row q is the
+distribution over keys that query token q attends to. We score a token by the normalised
+collision (Renyi-2) entropy of its row, averaged over heads: `-log(sum_k A[h, q, k]^2) / log(keys)`,
+in [0, 1]. A token whose attention spreads over the whole image is one the model cannot explain
+from a compact neighbourhood of similar tokens: mixed content, small objects and boundaries.
+The collision entropy orders rows like the Shannon entropy does for the peaked rows that matter
+here and costs a square and a sum instead of a logarithm per weight: over the 12.8 M weights of
+SegFormer-B1 at 600x400 it took 2.2 ms against 15.5 ms for the Shannon form (2 threads, this
+project's development machine). Two alternatives are implemented for
+the comparison in the evaluation (`--token-score`): `peak` (one minus the largest weight of the
+row) and `received` (how much attention the token receives as a key, mapped to the query grid).
+docs/algorithms.md gives the measured comparison that chose the default.
+
+The comparison selectors of the paper and of SparseRefine share one interface:
+`cell_scores(selector, ...) -> (rows, cols)` and `top_k_cells(scores, k)`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+#: Stage weights w1..w4 of the paper's weighted sum (Table "Impact of Weighting Factors").
+PAPER_STAGE_WEIGHTS = (0.1, 0.2, 0.3, 0.4)
+
+SELECTORS = ("attention", "random", "order", "reverse", "entropy", "oracle")
+TOKEN_SCORES = ("entropy", "peak", "received")
+DEFAULT_TOKEN_SCORE = "entropy"
+
+
+@dataclass(frozen=True)
+class SelectedCell:
+    """One cell of the selection grid chosen for refinement."""
+
+    row: int
+    col: int
+    score: float
+
+    def index(self, grid: tuple[int, int]) -> int:
+        """Row-major cell index on a (rows, cols) grid."""
+        return self.row * grid[1] + self.col
+
+
+def _area_weights(n_in: int, n_out: int) -> np.ndarray:
+    """Row-stochastic (n_out, n_in) matrix: input interval i covers [i, i+1) / n_in of the axis,
+    output interval o covers [o, o+1) / n_out; weight = overlap length, rows normalised."""
+    edges_in = np.arange(n_in + 1) / n_in
+    edges_out = np.arange(n_out + 1) / n_out
+    lo = np.maximum(edges_out[:-1, None], edges_in[None, :-1])
+    hi = np.minimum(edges_out[1:, None], edges_in[None, 1:])
+    overlap = np.clip(hi - lo, 0.0, None)
+    return overlap / overlap.sum(axis=1, keepdims=True)
+
+
+def area_pool(values: np.ndarray, out_hw: tuple[int, int]) -> np.ndarray:
+    """Average-pool a (h, w) map to (out_h, out_w) by covered area; any sizes, also upsampling."""
+    if values.ndim != 2:
+        raise ValueError(f"area_pool expects a 2-D map, got shape {values.shape}")
+    rows = _area_weights(values.shape[0], out_hw[0])
+    cols = _area_weights(values.shape[1], out_hw[1])
+    return rows @ values.astype(np.float64) @ cols.T
+
+
+def token_scores(attention: torch.Tensor, stage_hw: tuple[int, int], method: str = DEFAULT_TOKEN_SCORE) -> np.ndarray:
+    """One score per query token of one block, on the stage grid.
+
+    attention: (heads, queries, keys) softmax probabilities, queries = stage_h * stage_w
+    (a torch tensor or a numpy array).
+    Returns (stage_h, stage_w) float64.
+    """
+    attention = torch.as_tensor(attention)
+    heads, queries, keys = attention.shape
+    h, w = stage_hw
+    if queries != h * w:
+        raise ValueError(f"attention has {queries} queries, stage grid {h}x{w} has {h * w} tokens")
+    if method == "entropy":
+        if keys == 1:
+            return np.zeros((h, w))
+        collision = attention.square().sum(dim=-1).clamp_min(1.0 / keys)
+        per_query = (-torch.log(collision) / math.log(keys)).mean(dim=0)
+        return per_query.double().numpy().reshape(h, w)
+    if method == "peak":
+        return (1.0 - attention.amax(dim=-1)).mean(dim=0).double().numpy().reshape(h, w)
+    if method == "received":
+        received = attention.mean(dim=(0, 1)).double().numpy()
+        on_queries = area_pool(received.reshape(_key_grid(keys, stage_hw)), stage_hw)
+        return on_queries / max(on_queries.max(), 1e-12)
+    raise ValueError(f"unknown token score {method!r}; valid: {', '.join(TOKEN_SCORES)}")
+
+
+def _key_grid(keys: int, stage_hw: tuple[int, int]) -> tuple[int, int]:
+    """The spatially reduced key grid of a stage: the sequence-reduction conv with kernel = stride
+    = sr floors the grid, so try the reduction ratios SegFormer uses."""
+    h, w = stage_hw
+    for sr in (1, 2, 4, 8, 16, 32):
+        if (h // sr) * (w // sr) == keys:
+            return h // sr, w // sr
+    raise ValueError(f"cannot place {keys} keys on a reduced grid of {h}x{w}")
+
+
+def attention_map(
+    attentions: Sequence[np.ndarray],
+    stage_hw: Sequence[tuple[int, int]],
+    weights: Sequence[float] = PAPER_STAGE_WEIGHTS,
+    token_score: str = DEFAULT_TOKEN_SCORE,
+) -> np.ndarray:
+    """The fused attention map A_fuse on the last stage's grid.
+
+    attentions: per block, (heads, queries, keys) for one image, blocks in stage order.
+    stage_hw: the (h, w) token grid of each stage. The blocks are split evenly over the stages.
+    """
+    stages = len(stage_hw)
+    if len(weights) != stages:
+        raise ValueError(f"{len(weights)} stage weights for {stages} stages")
+    if len(attentions) % stages:
+        raise ValueError(f"{len(attentions)} attention maps do not split over {stages} stages")
+    per_stage = len(attentions) // stages
+    last_hw = tuple(stage_hw[-1])
+    fused = np.zeros(last_hw)
+    for stage, (hw, weight) in enumerate(zip(stage_hw, weights)):
+        blocks = attentions[stage * per_stage : (stage + 1) * per_stage]
+        channel_merged = np.mean([token_scores(a, tuple(hw), token_score) for a in blocks], axis=0)
+        fused += weight * area_pool(channel_merged, last_hw)
+    return fused
+
+
+def attention_cell_scores(
+    attentions: Sequence[np.ndarray],
+    stage_hw: Sequence[tuple[int, int]],
+    grid: tuple[int, int],
+    weights: Sequence[float] = PAPER_STAGE_WEIGHTS,
+    token_score: str = DEFAULT_TOKEN_SCORE,
+) -> np.ndarray:
+    """A_final: the fused attention map pooled to the selection grid, (rows, cols)."""
+    return area_pool(attention_map(attentions, stage_hw, weights, token_score), grid)
+
+
+def entropy_cell_scores(probabilities: np.ndarray, grid: tuple[int, int]) -> np.ndarray:
+    """SparseRefine-style: mean entropy of the coarse class distribution per cell.
+
+    probabilities: (classes, H, W), summing to 1 over classes.
+    """
+    p = np.clip(probabilities.astype(np.float64), 1e-12, 1.0)
+    entropy = -(probabilities * np.log(p)).sum(axis=0)
+    return area_pool(entropy, grid)
+
+
+def oracle_cell_scores(coarse_labels: np.ndarray, ground_truth: np.ndarray, grid: tuple[int, int],
+                       ignore_index: int = 255) -> np.ndarray:
+    """Evaluation only: the share of wrong coarse pixels per cell (ignored pixels count as right)."""
+    if coarse_labels.shape != ground_truth.shape:
+        raise ValueError(f"coarse labels {coarse_labels.shape} and ground truth {ground_truth.shape} differ")
+    wrong = (coarse_labels != ground_truth) & (ground_truth != ignore_index)
+    return area_pool(wrong.astype(np.float64), grid)
+
+
+def order_cell_scores(grid: tuple[int, int], reverse: bool = False) -> np.ndarray:
+    """Row-major order (first cell highest) or its reverse."""
+    order = np.arange(grid[0] * grid[1], dtype=np.float64)
+    scores = order if reverse else -order
+    return scores.reshape(grid)
+
+
+def random_cell_scores(grid: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    return rng.random(grid)
+
+
+def top_k_cells(scores: np.ndarray, k: int) -> list[SelectedCell]:
+    """The k highest-scoring cells, best first; ties go to the lower row-major index."""
+    rows, cols = scores.shape
+    if not 0 <= k <= rows * cols:
+        raise ValueError(f"cannot select {k} cells from a {rows}x{cols} grid")
+    flat = scores.reshape(-1)
+    order = np.lexsort((np.arange(flat.size), -flat))[:k]
+    return [SelectedCell(row=int(i // cols), col=int(i % cols), score=float(flat[i])) for i in order]
+
+
+def cell_scores(
+    selector: str,
+    grid: tuple[int, int],
+    *,
+    attentions: Sequence[np.ndarray] | None = None,
+    stage_hw: Sequence[tuple[int, int]] | None = None,
+    weights: Sequence[float] = PAPER_STAGE_WEIGHTS,
+    token_score: str = DEFAULT_TOKEN_SCORE,
+    probabilities: np.ndarray | None = None,
+    coarse_labels: np.ndarray | None = None,
+    ground_truth: np.ndarray | None = None,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Scores of every selection cell under one selector; each selector needs its own inputs."""
+    if selector == "attention":
+        if attentions is None or stage_hw is None:
+            raise ValueError("the attention selector needs the leader's attention maps")
+        return attention_cell_scores(attentions, stage_hw, grid, weights, token_score)
+    if selector == "entropy":
+        if probabilities is None:
+            raise ValueError("the entropy selector needs the coarse probabilities")
+        return entropy_cell_scores(probabilities, grid)
+    if selector == "oracle":
+        if coarse_labels is None or ground_truth is None:
+            raise ValueError("the oracle selector needs the coarse labels and the ground truth (evaluation only)")
+        return oracle_cell_scores(coarse_labels, ground_truth, grid)
+    if selector in ("order", "reverse"):
+        return order_cell_scores(grid, reverse=selector == "reverse")
+    if selector == "random":
+        if rng is None:
+            raise ValueError("the random selector needs a seeded numpy Generator")
+        return random_cell_scores(grid, rng)
+    raise ValueError(f"unknown selector {selector!r}; valid: {', '.join(SELECTORS)}")

@@ -1,0 +1,156 @@
+import numpy as np
+import pytest
+import torch
+
+from skyseg_edge.adapt import (
+    BnStatistics,
+    PeerStatsBank,
+    RobustBatchNorm2d,
+    adapt_batch_norms,
+    record_bn_statistics,
+)
+from skyseg_edge.models import IMAGE_POOLING_BN, bn_layout, create
+
+SIZE = (64, 96)
+
+
+def follower_model(seed=0):
+    torch.manual_seed(seed)
+    return create("deeplabv3plus-mobilenetv2", num_classes=10).eval()
+
+
+def images(count, seed, shift=0.0):
+    generator = torch.Generator().manual_seed(seed)
+    return [torch.randn(1, 3, *SIZE, generator=generator) + shift for _ in range(count)]
+
+
+@pytest.fixture(scope="module")
+def source_stats():
+    return record_bn_statistics(follower_model(), images(3, seed=0))
+
+
+def test_every_bn_layer_is_swapped_in_layout_order(source_stats):
+    model = follower_model()
+    layout = bn_layout(model)
+    adaptation = adapt_batch_norms(model, source_stats)
+    assert len(adaptation.layers) == 60 and layout.total_channels == 17_872
+    assert all(isinstance(model.get_submodule(name), RobustBatchNorm2d) for name in layout.names)
+    assert bn_layout(model) == layout
+
+
+def test_image_pooling_branch_works_at_batch_one_and_keeps_its_statistics(source_stats):
+    assert f"{IMAGE_POOLING_BN}.mean" not in source_stats
+    model = follower_model()
+    pooling_before = model.get_submodule(IMAGE_POOLING_BN).running_mean.clone()
+    adapt_batch_norms(model, source_stats)
+    with torch.inference_mode():
+        logits = model(images(1, seed=5)[0]).logits
+    assert torch.isfinite(logits).all()
+    assert torch.equal(model.get_submodule(IMAGE_POOLING_BN).running_mean, pooling_before)
+
+
+def test_exported_statistics_are_the_papers_payload(source_stats):
+    model = follower_model()
+    adaptation = adapt_batch_norms(model, source_stats)
+    with torch.inference_mode():
+        model(images(1, seed=6)[0])
+    stats = adaptation.local_statistics()
+    assert stats.means.dtype == np.float16 and stats.variances.dtype == np.float16
+    assert stats.means.shape == (17_872,) and stats.data_bytes == 71_488
+    assert stats.fingerprint == bn_layout(model).fingerprint
+    first = adaptation.layers[0]
+    assert np.allclose(stats.means[: first.num_features], first.local_mean.numpy(), rtol=1e-3, atol=1e-3)
+
+
+def test_three_followers_exchanging_statistics_end_with_the_formula(source_stats):
+    alpha = 0.05
+    models = [follower_model() for _ in range(3)]
+    adaptations = [adapt_batch_norms(m, source_stats, alpha) for m in models]
+    banks = [PeerStatsBank() for _ in models]
+    expected = [[layer.running_mean.clone() for layer in a.layers] for a in adaptations]
+    expected_var = [[layer.running_var.clone() for layer in a.layers] for a in adaptations]
+    streams = [images(3, seed=10 + i, shift=0.3 * i) for i in range(3)]
+    for frame in range(3):
+        shared = []
+        for i, (model, adaptation) in enumerate(zip(models, adaptations)):
+            peers = [s for _, s in banks[i].for_frame(frame)]
+            assert len(peers) == (0 if frame == 0 else 2)
+            adaptation.use_peer_statistics(peers)
+            with torch.inference_mode():
+                model(streams[i][frame])
+            for layer_index, layer in enumerate(adaptation.layers):
+                if adaptation.layout.names[layer_index] != IMAGE_POOLING_BN:
+                    mean = torch.stack([layer.local_mean] + [p[0] for p in layer.peer_statistics]).mean(0)
+                    var = torch.stack([layer.local_var] + [p[1] for p in layer.peer_statistics]).mean(0)
+                    expected[i][layer_index] = (1 - alpha) * expected[i][layer_index] + alpha * mean
+                    expected_var[i][layer_index] = (1 - alpha) * expected_var[i][layer_index] + alpha * var
+            shared.append(adaptation.local_statistics())
+        for sender, stats in enumerate(shared):
+            for receiver, bank in enumerate(banks):
+                if receiver != sender:
+                    bank.put(sender, frame, stats)
+    for i, adaptation in enumerate(adaptations):
+        for layer_index, layer in enumerate(adaptation.layers):
+            assert torch.allclose(layer.running_mean, expected[i][layer_index], atol=1e-6)
+            assert torch.allclose(layer.running_var, expected_var[i][layer_index], atol=1e-6)
+    # Peers pull each other together: the followers' statistics differ less than without sharing.
+    alone = follower_model()
+    alone_adaptation = adapt_batch_norms(alone, source_stats, alpha)
+    for frame in range(3):
+        with torch.inference_mode():
+            alone(streams[2][frame])
+    spread_shared = (adaptations[2].layers[0].running_mean - adaptations[0].layers[0].running_mean).abs().mean()
+    spread_alone = (alone_adaptation.layers[0].running_mean - adaptations[0].layers[0].running_mean).abs().mean()
+    assert spread_shared < spread_alone
+
+
+def test_adaptation_moves_statistics_toward_a_shifted_input(source_stats):
+    model = follower_model()
+    adaptation = adapt_batch_norms(model, source_stats)
+    first = adaptation.layers[0]
+    shifted = images(6, seed=20, shift=1.5)
+    with torch.inference_mode():
+        model(shifted[0])
+    target = first.local_mean.clone()
+    distances = [(first.source_mean - target).abs().mean()]
+    for x in shifted[1:]:
+        with torch.inference_mode():
+            model(x)
+        distances.append((first.running_mean - target).abs().mean())
+    assert all(b < a for a, b in zip(distances, distances[1:]))
+    adaptation.reset()
+    assert torch.equal(first.running_mean, first.source_mean)
+
+
+def test_foreign_layouts_are_refused(source_stats):
+    adaptation = adapt_batch_norms(follower_model(), source_stats)
+    foreign = BnStatistics(np.zeros(17_872, np.float16), np.ones(17_872, np.float16), "0" * 16)
+    with pytest.raises(ValueError, match="layout"):
+        adaptation.use_peer_statistics([foreign])
+    short = BnStatistics(np.zeros(10, np.float16), np.ones(10, np.float16), adaptation.layout.fingerprint)
+    with pytest.raises(ValueError, match="10 channels"):
+        adaptation.use_peer_statistics([short])
+
+
+def statistics(value):
+    return BnStatistics(np.full(4, value, np.float16), np.ones(4, np.float16), "f")
+
+
+def test_bank_uses_frame_t_statistics_from_frame_t_plus_one_and_drops_old_ones():
+    bank = PeerStatsBank(max_age_frames=1)
+    bank.put(2, 5, statistics(5))
+    assert bank.for_frame(5) == []
+    assert [peer for peer, _ in bank.for_frame(6)] == [2]
+    assert bank.for_frame(7) == []
+    bank.put(3, 6, statistics(6))
+    bank.put(2, 6, statistics(6.5))
+    assert [(p, float(s.means[0])) for p, s in bank.for_frame(7)] == [(2, 6.5), (3, 6.0)]
+    assert float(bank.for_frame(6)[0][1].means[0]) == 5.0
+    assert bank.has(2, 5) and not bank.has(3, 5)
+
+
+def test_bank_age_is_configurable():
+    bank = PeerStatsBank(max_age_frames=3)
+    bank.put(1, 2, statistics(2))
+    assert [p for p, _ in bank.for_frame(5)] == [1]
+    assert bank.for_frame(6) == []
