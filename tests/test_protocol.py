@@ -17,6 +17,7 @@ from skyseg_edge.protocol import (
     RefinementResult,
     decode,
     encode,
+    encoded_size,
 )
 
 NUM_CLASSES = 23
@@ -34,6 +35,7 @@ def make_request(**changes) -> PatchRequest:
         box_gps=((45.1, 7.60), (45.1, 7.61), (45.09, 7.61), (45.09, 7.60)),
         capture_hw=(400, 600),
         deadline_device_ms=1250.5,
+        participants=(1, 2, 3),
     )
     return PatchRequest(**{**fields, **changes})
 
@@ -145,6 +147,8 @@ def test_constructor_canonicalises_numpy_scalars_and_lists():
         (dict(frame_id=True), "bool"),
         (dict(deadline_device_ms=math.nan), "finite"),
         (dict(box_gps=((91.0, 7.6),) * 4), "lat"),
+        (dict(participants=(1, 3)), "addressee"),
+        (dict(participants=(2, 2)), "repeats"),
     ],
 )
 def test_constructor_rejects_invalid_requests(changes, complaint):
@@ -321,3 +325,10 @@ def test_decode_rejects_out_of_range_contents():
 
 def test_decode_error_is_a_value_error():
     assert issubclass(DecodeError, ValueError)
+
+
+def test_encoded_size_is_the_payload_size_whatever_the_timestamps():
+    for message in (make_request(), make_result(), make_bnstats()):
+        size = encoded_size(message, swarm="skyseg", sender="follower-2")
+        for device_ms in (0.0, 1.5, 123456789.25):
+            assert len(encode(message, swarm="skyseg", sender="follower-2", sent_device_ms=device_ms)) == size

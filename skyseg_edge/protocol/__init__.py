@@ -14,6 +14,7 @@ from skyseg_edge.protocol.codec import (
     Envelope,
     decode,
     encode,
+    encoded_size,
 )
 from skyseg_edge.protocol.contents import MAX_BN_CHANNELS
 from skyseg_edge.protocol.messages import (
@@ -43,4 +44,5 @@ __all__ = [
     "RefinementResult",
     "decode",
     "encode",
+    "encoded_size",
 ]

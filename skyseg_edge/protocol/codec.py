@@ -83,10 +83,8 @@ def _body_fields(cls: type[Message]) -> list[str]:
     return [f.name for f in dataclasses.fields(cls) if f.name != "frame_id" and f.name not in cls.ARRAYS]
 
 
-def encode(message: Message, *, swarm: str, sender: str, sent_device_ms: float = 0.0) -> bytes:
-    """One payload for `message`, sent by `sender` in `swarm`, stamped with the wall clock now
-    and `sent_device_ms` on the emulated device clock."""
-    arrays = [np.ascontiguousarray(getattr(message, name)) for name in message.ARRAYS]
+def _packed_header(message: Message, arrays: list[np.ndarray], *, swarm: str, sender: str,
+                   sent_device_ms: float) -> bytes:
     descriptors = {}
     offset = 0
     for name, array in zip(message.ARRAYS, arrays):
@@ -111,8 +109,23 @@ def encode(message: Message, *, swarm: str, sender: str, sent_device_ms: float =
     packed = msgpack.packb(header)
     if len(packed) > MAX_HEADER_BYTES:
         raise ValueError(f"header is {len(packed)} bytes, at most {MAX_HEADER_BYTES} allowed")
-    padding = bytes(-len(packed) % DATA_ALIGN_BYTES)
-    return b"".join([packed, padding, *(array.data for array in arrays)])
+    return packed + bytes(-len(packed) % DATA_ALIGN_BYTES)
+
+
+def encode(message: Message, *, swarm: str, sender: str, sent_device_ms: float = 0.0) -> bytes:
+    """One payload for `message`, sent by `sender` in `swarm`, stamped with the wall clock now
+    and `sent_device_ms` on the emulated device clock."""
+    arrays = [np.ascontiguousarray(getattr(message, name)) for name in message.ARRAYS]
+    header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=sent_device_ms)
+    return b"".join([header, *(array.data for array in arrays)])
+
+
+def encoded_size(message: Message, *, swarm: str, sender: str) -> int:
+    """The payload bytes `encode` will produce, without building the payload. The size does not
+    depend on the timestamps (msgpack writes both as fixed-width 9-byte numbers)."""
+    arrays = [np.ascontiguousarray(getattr(message, name)) for name in message.ARRAYS]
+    header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=0.0)
+    return len(header) + sum(array.nbytes for array in arrays)
 
 
 @contextlib.contextmanager

@@ -42,6 +42,9 @@ MAX_TIMINGS = 32
 MAX_TIMING_NAME_CHARS = 64
 MAX_FINGERPRINT_CHARS = 128
 
+#: Bound on the followers named in one patch request, far above any swarm the nodes run.
+MAX_PARTICIPANTS = 256
+
 MAX_LATITUDE_DEG = 90.0
 MAX_LONGITUDE_DEG = 180.0
 
@@ -76,6 +79,21 @@ def _timings(value: object) -> dict[str, float]:
     return timings
 
 
+def _participants(value: object, follower_id: int) -> tuple[int, ...]:
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        raise TypeError(f"participants must be a sequence of follower ids, got {type(value).__name__}")
+    if len(value) > MAX_PARTICIPANTS:
+        raise ValueError(f"participants names {len(value)} followers, at most {MAX_PARTICIPANTS} allowed")
+    ids = tuple(as_int(item, f"participants[{i}]") for i, item in enumerate(value))
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"participants {ids} repeats a follower")
+    if ids and follower_id not in ids:
+        raise ValueError(f"participants {ids} do not include the addressee, follower {follower_id}")
+    return ids
+
+
 def _patch_on_grid(patch: tuple[int, ...], grid: tuple[int, ...]) -> None:
     if not (patch[0] < grid[0] and patch[1] < grid[1]):
         raise ValueError(f"patch {patch} lies outside the {grid[0]}x{grid[1]} grid")
@@ -90,6 +108,8 @@ class PatchRequest:
     (lat, lon) corners in degrees, in the order (x0, y0), (x1, y0), (x1, y1), (x0, y1).
     `scene_index` names the data-set scene, so the follower can reproduce the capture at
     `capture_hw` = (height, width). `deadline_device_ms` is on the emulated device clock.
+    `participants` are the ids of every follower that refines this frame: each shares its BN
+    statistics of the frame with the others, and waits for theirs before its next frame.
     """
 
     MSG_TYPE: ClassVar[str] = "patch_request"
@@ -104,6 +124,7 @@ class PatchRequest:
     box_gps: tuple[tuple[float, float], ...]
     capture_hw: tuple[int, int]
     deadline_device_ms: float
+    participants: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         _set(self, "frame_id", as_int(self.frame_id, "frame_id"))
@@ -119,6 +140,7 @@ class PatchRequest:
         _set(self, "box_gps", _gps_corners(self.box_gps))
         _set(self, "capture_hw", as_int_tuple(self.capture_hw, "capture_hw", 2, minimum=1))
         _set(self, "deadline_device_ms", as_float(self.deadline_device_ms, "deadline_device_ms", minimum=0.0))
+        _set(self, "participants", _participants(self.participants, self.follower_id))
 
     @property
     def data_bytes(self) -> int:

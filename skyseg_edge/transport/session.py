@@ -29,6 +29,7 @@ import time
 
 import zenoh
 
+from skyseg_edge.emulation.radio import Radio
 from skyseg_edge.protocol import (
     DEFAULT_MAX_HW,
     BnStats,
@@ -39,6 +40,7 @@ from skyseg_edge.protocol import (
     RefinementResult,
     decode,
     encode,
+    encoded_size,
 )
 from skyseg_edge.transport import keys
 from skyseg_edge.transport.config import ZenohSettings
@@ -95,7 +97,9 @@ class Transport:
 
     `role` is `leader` or `follower`, `node_id` the follower id (0 for the leader), and
     `node_name` the sender name in headers and link counters (default `leader` /
-    `follower-<id>`). Thread-safe; close it (or use it as a context manager).
+    `follower-<id>`). With a `radio` (the emulated link model), every message is scheduled on
+    this node's radio before it goes out and stamped with the device time its transmission
+    starts. Thread-safe; close it (or use it as a context manager).
     """
 
     def __init__(
@@ -106,6 +110,7 @@ class Transport:
         role: str,
         node_id: int,
         node_name: str | None = None,
+        radio: Radio | None = None,
     ) -> None:
         self._alive_key = keys.alive_key(swarm, role, node_id)  # validates all three
         self.swarm = swarm
@@ -113,6 +118,7 @@ class Transport:
         self.node_id = node_id
         self.node_name = node_name or keys.node_name(role, node_id)
         self.counters = ByteCounters()
+        self.radio = radio
         self._alive = AliveNodes((role, node_id), self.counters)
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -184,6 +190,9 @@ class Transport:
         return True
 
     def _send(self, key: str, message: Message, *, receiver: str, sent_device_ms: float) -> int:
+        if self.radio is not None:
+            size = encoded_size(message, swarm=self.swarm, sender=self.node_name)
+            sent_device_ms = self.radio.send(receiver, size, sent_device_ms)
         payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms)
         self._put(key, payload)
         self.counters.record(

@@ -1,0 +1,76 @@
+"""Run the leader UAV: segment the wide view, send patch requests, fuse the refinements.
+
+The leader waits for --followers followers (at most --wait-s), flies --frames frames, writes
+DIR/frames.jsonl, DIR/summary.json and a picture per frame under DIR/frames/, and exits 0. By
+default it listens on tcp/127.0.0.1:7447; every mission option must match the followers'.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from skyseg_edge.config import add_mission_arguments
+from skyseg_edge.emulation import add_emulation_arguments
+from skyseg_edge.nodes.options import add_timing_arguments, add_zenoh_arguments
+
+HELP = "run the leader UAV process"
+
+
+def add_mission_size_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--followers", type=int, default=3, help="followers to wait for (default: %(default)s)")
+    parser.add_argument("--frames", type=int, default=20, help="frames to fly (default: %(default)s)")
+    parser.add_argument("--out", default="runs/latest", help="output folder (default: %(default)s)")
+    parser.add_argument("--wait-s", type=float, default=120.0,
+                        help="seconds to wait for the followers at the start (default: %(default)s)")
+    parser.add_argument("--no-pictures", action="store_true", help="write no per-frame pictures")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_mission_size_arguments(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log every event")
+    add_mission_arguments(parser)
+    add_emulation_arguments(parser)
+    add_zenoh_arguments(parser)
+    add_timing_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from skyseg_edge.models import load_checkpoint
+    from skyseg_edge.nodes.leader import LeaderNode
+    from skyseg_edge.nodes.options import zenoh_settings
+    from skyseg_edge.nodes.records import summarise
+    from skyseg_edge.nodes.runtime import configure_logging, node_context, weights_path
+    from skyseg_edge.pipeline import LeaderModel
+    from skyseg_edge.transport import Transport, stop_on_signals
+
+    configure_logging(args.verbose)
+    context = node_context(args, "leader")
+    checkpoint = load_checkpoint(weights_path(context.config.leader_weights, "leader"))
+    model = LeaderModel(checkpoint, adapt=context.config.adapt)
+    out_dir = Path(args.out)
+    with stop_on_signals() as stop, Transport(zenoh_settings(args, "leader"), swarm=context.config.swarm,
+                                              role="leader", node_id=0, radio=context.radio) as transport:
+        node = LeaderNode(context.world, model, transport, context.clock, context.radio, config=context.config,
+                          frames=args.frames, followers=args.followers, deadline_ms=args.deadline_ms,
+                          out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet)
+        records = node.run(stop, args.wait_s)
+        report = {
+            "node": "leader",
+            "followers": args.followers,
+            "class_names": list(context.world.class_names),
+            "fused_hw": list(context.world.setup.fused_hw),
+            "confusion": node.confusion.tolist(),
+            "config": {**vars(context.config), "device": context.emulation.device.name,
+                       "link": context.emulation.link.name},
+            **transport.counters.snapshot(),
+        }
+    (out_dir / "leader.json").write_text(json.dumps(report))
+    summary = summarise(records, followers=args.followers, leader_counters=report, confusion=node.confusion,
+                        class_names=context.world.class_names, fused_hw=context.world.setup.fused_hw,
+                        extra={"config": report["config"]})
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return 0

@@ -1,0 +1,71 @@
+"""Fly a mission with a local swarm: the leader and N followers as processes on this machine.
+
+Every UAV is its own process talking peer to peer over Zenoh on loopback (the embedded default:
+no router). The launcher spreads the processes over the cores, waits until all are alive, shows
+a progress bar, and writes DIR/frames.jsonl (one record per frame), DIR/summary.json, a picture
+per frame in DIR/frames/ and each process's log in DIR/logs/. Ctrl-C stops every process.
+
+Example: skyseg-edge swarm --followers 3 --frames 20 --out runs/demo --corruption fog
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from skyseg_edge.commands.leader import add_mission_size_arguments
+from skyseg_edge.config import add_mission_arguments
+from skyseg_edge.emulation import add_emulation_arguments
+from skyseg_edge.nodes.options import add_timing_arguments
+
+HELP = "fly a mission with a local swarm (leader + followers as processes)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_mission_size_arguments(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("-v", "--verbose", action="store_true", help="the children log every event")
+    add_mission_arguments(parser)
+    add_emulation_arguments(parser)
+    add_timing_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    import sys
+    from pathlib import Path
+
+    from skyseg_edge.config import mission_config_from_args
+    from skyseg_edge.nodes.swarm import SwarmPlan, format_summary, run_swarm
+    from skyseg_edge.progress import Progress
+    from skyseg_edge.world import mission_world
+
+    if args.followers < 0:
+        raise SystemExit("error: --followers must be >= 0")
+    config = mission_config_from_args(args)
+    out_dir = Path(args.out)
+    if not config.scene_cache:
+        config = dataclasses.replace(config, scene_cache=str(out_dir / "scenes"))
+    world = mission_world(config)
+    frames = range(config.first_scene, config.first_scene + args.frames)
+    if frames.stop > len(world):
+        raise SystemExit(f"error: the {config.split} split of {config.dataset} has {len(world)} scenes; "
+                         f"frames {frames.start}..{frames.stop - 1} do not fit")
+    with Progress(len(frames), "preparing scenes", enabled=not args.quiet) as bar:
+        for index in frames:
+            world.prepare([index])
+            bar.update(1)
+    shared = [*config.to_args(), "--device", args.device.name, "--link", args.link.name,
+              "--link-seed", str(args.link_seed), "--pace", str(args.pace),
+              "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms)]
+    if args.verbose:
+        shared.append("--verbose")
+    leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
+    plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
+                     leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads)
+    code, summary = run_swarm(plan, show_progress=not args.quiet)
+    if summary is None:
+        print(f"error: the mission did not complete (exit {code}); see {out_dir / 'logs'}", file=sys.stderr)
+        return code
+    print(format_summary(summary))
+    print(f"\nwrote {out_dir / 'frames.jsonl'}, {out_dir / 'summary.json'} and {out_dir / 'frames'}/")
+    return 0

@@ -1,0 +1,137 @@
+"""Mission options shared by `leader`, `follower`, `swarm` and the evaluator.
+
+Every process of a swarm must agree on what it flies over and how it computes (data set, split,
+weather, seed, selection grid, models, adaptation), so these options live in one dataclass with
+one parser and one way back to command-line arguments (`to_args`), which the swarm launcher
+uses to start its children with exactly its own options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass
+
+from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, SELECTORS, TOKEN_SCORES
+
+FUSION_CHOICES = ("replacement", "probability")
+#: Camera settings of the paper: SDD (600x400 captures, 1200x800 fused) and FloodNet (400x300,
+#: 800x600); empty = the data set's own.
+CAMERA_CHOICES = ("sdd", "floodnet")
+WEATHER_CHOICES = ("clean", "snow", "fog", "frost")
+DEFAULT_SWARM = "skyseg"
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'WIDTHxHEIGHT' (as the paper writes sizes) -> (height, width)."""
+    try:
+        width, height = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 600x400, got {text!r}") from None
+    if width <= 0 or height <= 0:
+        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
+    return height, width
+
+
+def parse_grid(text: str) -> tuple[int, int]:
+    """'ROWSxCOLS' -> (rows, cols)."""
+    try:
+        rows, cols = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ROWSxCOLS such as 2x2, got {text!r}") from None
+    if rows <= 0 or cols <= 0:
+        raise argparse.ArgumentTypeError(f"grid sizes must be positive, got {text!r}")
+    return rows, cols
+
+
+def parse_weights(text: str) -> tuple[float, ...]:
+    try:
+        weights = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected four comma-separated stage weights, got {text!r}") from None
+    if len(weights) != 4:
+        raise argparse.ArgumentTypeError(f"expected four stage weights (one per SegFormer stage), got {len(weights)}")
+    return weights
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """What the swarm flies over and how it computes. Field names are the CLI's option names."""
+
+    dataset: str = "synthetic"
+    split: str = "test"
+    first_scene: int = 0
+    corruption: str = "clean"
+    severity: int = 5
+    seed: int = 0
+    grid: tuple[int, int] = (2, 2)
+    camera: str = ""
+    low_cost: bool = False
+    selector: str = "attention"
+    token_score: str = DEFAULT_TOKEN_SCORE
+    stage_weights: tuple[float, ...] = PAPER_STAGE_WEIGHTS
+    fusion: str = "probability"
+    adapt: bool = True
+    leader_weights: str = ""
+    follower_weights: str = ""
+    swarm: str = DEFAULT_SWARM
+    scene_cache: str = ""
+
+    def to_args(self) -> list[str]:
+        """Command-line arguments that parse back to this configuration."""
+        args: list[str] = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            option = "--" + f.name.replace("_", "-")
+            if f.name == "adapt":
+                args.append("--adapt" if value else "--no-adapt")
+            elif f.name == "low_cost":
+                args += ["--low-cost"] if value else []
+            elif f.name == "grid":
+                args += [option, f"{value[0]}x{value[1]}"]
+            elif f.name == "stage_weights":
+                args += [option, ",".join(repr(w) for w in value)]
+            elif value != "":
+                args += [option, str(value)]
+        return args
+
+
+def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every process of a swarm shares."""
+    d = MissionConfig()
+    group = parser.add_argument_group("mission (every UAV of a swarm must agree on these)")
+    group.add_argument("--dataset", default=d.dataset,
+                       help="synthetic[:SEED], sdd:PATH or floodnet:PATH (default: %(default)s)")
+    group.add_argument("--split", default=d.split, choices=["train", "val", "test"], help="data split (default: %(default)s)")
+    group.add_argument("--first-scene", type=int, default=d.first_scene, help="scene index of frame 0 (default: %(default)s)")
+    group.add_argument("--corruption", default=d.corruption, choices=WEATHER_CHOICES,
+                       help="weather shift applied to every capture (default: %(default)s)")
+    group.add_argument("--severity", type=int, default=d.severity, choices=range(1, 6), metavar="1-5",
+                       help="corruption severity (default: %(default)s)")
+    group.add_argument("--seed", type=int, default=d.seed, help="seed of captures and random selection (default: %(default)s)")
+    group.add_argument("--grid", type=parse_grid, default=d.grid, help="selection grid ROWSxCOLS (default: 2x2)")
+    group.add_argument("--camera", default=d.camera, choices=CAMERA_CHOICES,
+                       help="capture sizes: sdd (600x400, fused 1200x800) or floodnet (400x300, fused 800x600) "
+                            "(default: the data set's own)")
+    group.add_argument("--low-cost", action="store_true", default=d.low_cost,
+                       help="low-cost sensors: blur and noise on every capture")
+    group.add_argument("--selector", default=d.selector, choices=[s for s in SELECTORS if s != "oracle"],
+                       help="how the leader picks cells (default: %(default)s)")
+    group.add_argument("--token-score", default=d.token_score, choices=TOKEN_SCORES,
+                       help="per-token attention score (default: %(default)s)")
+    group.add_argument("--stage-weights", type=parse_weights, default=d.stage_weights,
+                       help="w1,w2,w3,w4 of the stage weighted sum (default: 0.1,0.2,0.3,0.4)")
+    group.add_argument("--fusion", default=d.fusion, choices=FUSION_CHOICES, help="fusion method (default: %(default)s)")
+    group.add_argument("--adapt", dest="adapt", action="store_true", default=d.adapt,
+                       help="LN adaptation on the leader, cross-device BN adaptation on followers (default)")
+    group.add_argument("--no-adapt", dest="adapt", action="store_false", help="no test-time adaptation")
+    group.add_argument("--leader-weights", default=d.leader_weights, help="leader checkpoint (default: the shipped one)")
+    group.add_argument("--follower-weights", default=d.follower_weights, help="follower checkpoint (default: the shipped one)")
+    group.add_argument("--swarm", default=d.swarm, help="swarm name, the root of every key (default: %(default)s)")
+    group.add_argument("--scene-cache", default=d.scene_cache,
+                       help="folder where generated scenes are cached for all processes (default: none)")
+
+
+def mission_config_from_args(args: argparse.Namespace) -> MissionConfig:
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(MissionConfig)}
+    return MissionConfig(**values)

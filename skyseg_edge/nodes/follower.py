@@ -1,0 +1,187 @@
+"""The follower process: fly to the box the leader asks for, refine it, share BN statistics.
+
+Per patch request (frame t):
+1. the request is stamped and scheduled on this node's radio (device clock);
+2. before computing frame t, the follower waits (at most --peer-wait-ms) until it holds the BN
+   statistics of its previous frame from every other follower that refined that frame, so the
+   statistics it adapts with do not depend on network timing (see `mission.py`);
+3. it turns the GPS corners back into a box, captures it, segments it with the peers'
+   statistics of earlier frames, sends the refinement to the leader, then its own statistics to
+   each other participant of frame t (results first: the result path never waits for peers).
+
+Stale requests (an older frame than one already handled) and malformed messages are counted
+and dropped; the node keeps running until SIGINT / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+
+from skyseg_edge.adapt import BnStatistics, PeerStatsBank
+from skyseg_edge.config import MissionConfig
+from skyseg_edge.data import Box
+from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
+from skyseg_edge.emulation.radio import Radio
+from skyseg_edge.nodes import stages
+from skyseg_edge.pipeline import FollowerModel, follower_step
+from skyseg_edge.protocol import BnStats, Envelope, PatchRequest, RefinementResult
+from skyseg_edge.transport import LivelinessEvent, Received, Transport
+from skyseg_edge.transport.keys import node_name
+from skyseg_edge.world import World
+
+log = logging.getLogger(__name__)
+
+INBOX_CAPACITY = 256
+POLL_S = 0.05
+
+
+class FollowerNode:
+    """One follower UAV. `run(stop)` serves patch requests until `stop` is set."""
+
+    def __init__(self, follower_id: int, world: World, model: FollowerModel, transport: Transport,
+                 clock: DeviceClock, radio: Radio, *, config: MissionConfig, peer_wait_ms: float,
+                 max_age_frames: int = 1):
+        self.id = follower_id
+        self.name = node_name("follower", follower_id)
+        self.world = world
+        self.model = model
+        self.transport = transport
+        self.clock = clock
+        self.radio = radio
+        self.config = config
+        self.peer_wait_s = peer_wait_ms / 1000.0
+        self.bank = PeerStatsBank(max_age_frames)
+        self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_CAPACITY)
+        self.pending: collections.deque[tuple[PatchRequest, Received, Envelope]] = collections.deque()
+        self.bn_delivery_ms: dict[tuple[int, int], float] = {}
+        self.last_frame = -1
+        self.previous: PatchRequest | None = None
+        self.stale_requests = 0
+        self.frames_done = 0
+        layout = model.bn.layout if model.bn is not None else None
+        self._bn_check = {"bn_fingerprint": layout.fingerprint, "bn_channels": layout.total_channels} if layout else {}
+
+    # -- message intake ------------------------------------------------------------------
+
+    def _take(self, item) -> None:
+        """Sort one inbox item: BN statistics into the bank, requests into the pending queue."""
+        if isinstance(item, LivelinessEvent):
+            return
+        envelope = self.transport.decode(item, num_classes=self.model.num_classes, **self._bn_check)
+        if envelope is None:
+            return
+        message = envelope.message
+        if isinstance(message, BnStats):
+            transfer = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms)
+            self.bn_delivery_ms[(message.sender_id, message.frame_id)] = transfer.delivery_ms
+            self.bank.put(message.sender_id, message.frame_id,
+                          BnStatistics(message.means, message.variances, message.layout_fingerprint))
+        elif isinstance(message, PatchRequest):
+            if message.frame_id <= self.last_frame:
+                self.stale_requests += 1
+                log.warning("dropped a stale request for frame %d (at frame %d)", message.frame_id, self.last_frame)
+                return
+            self.pending.append((message, item, envelope))
+
+    def _drain(self, timeout_s: float) -> None:
+        try:
+            self._take(self.inbox.get(timeout=timeout_s))
+            while True:
+                self._take(self.inbox.get_nowait())
+        except queue.Empty:
+            pass
+
+    def _wait_for_peers(self, stop: threading.Event) -> None:
+        """Hold until the peers of the previous frame have shared its statistics (or time out)."""
+        if self.previous is None or self.model.bn is None:
+            return
+        frame = self.previous.frame_id
+        peers = [p for p in self.previous.participants if p != self.id]
+        deadline = time.monotonic() + self.peer_wait_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            if all(self.bank.has(peer, frame) for peer in peers):
+                break
+            self._drain(POLL_S)
+        missing = [peer for peer in peers if not self.bank.has(peer, frame)]
+        if missing:
+            log.warning("frame %d: no BN statistics of frame %d from followers %s; adapting without them",
+                        self.previous.frame_id + 1, frame, missing)
+        delivered = [self.bn_delivery_ms[(peer, frame)] for peer in peers if (peer, frame) in self.bn_delivery_ms]
+        if delivered:
+            self.clock.receive(max(delivered))
+
+    # -- one frame -----------------------------------------------------------------------
+
+    def _serve(self, request: PatchRequest, received: Received, envelope: Envelope) -> None:
+        times = FrameTimes()
+        transfer = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms)
+        self.clock.receive(transfer.delivery_ms)
+        wall_transit_ms = max(0.0, (received.received_wall_ns - envelope.sent_wall_ns) / 1e6)
+        times.add(stages.REQUEST_TRANSIT, StageTime(wall_transit_ms, transfer.delivery_ms - envelope.sent_device_ms))
+
+        index = request.scene_index
+        geo = self.world.scene(index).geo
+        box = Box.from_gps(request.box_gps, geo)
+        with self.clock.stage(stages.FOLLOWER_CAPTURE, times, device_ms=stages.CAPTURE_DEVICE_MS):
+            image = self.world.follower_image(index, box)
+        peers = [stats for _, stats in self.bank.for_frame(request.frame_id)]
+        output = follower_step(self.model, image, peers=peers)
+        times.add(stages.FOLLOWER_INFERENCE, self.clock.compute(self.model.checkpoint.model_name, image.shape[:2],
+                                                            output.timings_ms["follower_inference_ms"]))
+        times.add(stages.FOLLOWER_POSTPROCESS, self.clock.advance(output.timings_ms["follower_postprocess_ms"],
+                                                                  device_ms=stages.INCLUDED_IN_INFERENCE_MS))
+        timings = {}
+        for stage, stage_time in times.stages.items():
+            timings[f"{stage}_wall_ms"] = stage_time.wall_ms
+            timings[f"{stage}_device_ms"] = stage_time.device_ms
+        result = RefinementResult(frame_id=request.frame_id, follower_id=self.id, patch=request.patch,
+                                  labels=output.labels, probabilities=output.probabilities, timings_ms=timings)
+        self.transport.send_result(result, sent_device_ms=self.clock.now_ms())
+        if output.statistics is not None:
+            stats = BnStats(frame_id=request.frame_id, sender_id=self.id,
+                            layout_fingerprint=output.statistics.fingerprint,
+                            means=output.statistics.means, variances=output.statistics.variances)
+            for peer in request.participants:
+                if peer != self.id:
+                    self.transport.send_bnstats(peer, stats, sent_device_ms=self.clock.now_ms())
+        self.last_frame = request.frame_id
+        self.previous = request
+        self.frames_done += 1
+
+    def run(self, stop: threading.Event) -> None:
+        self.transport.subscribe_patch_requests(self.inbox)
+        self.transport.subscribe_bnstats(self.inbox)
+        self.transport.announce()
+        log.info("%s ready (swarm %s)", self.name, self.config.swarm)
+        while not stop.is_set():
+            if not self.pending:
+                self._drain(POLL_S)
+                continue
+            request, received, envelope = self.pending.popleft()
+            self._wait_for_peers(stop)
+            if stop.is_set():
+                break
+            self._serve(request, received, envelope)
+
+    def report(self) -> dict:
+        """What this follower did, for the mission summary."""
+        return {
+            "node": self.name,
+            "frames": self.frames_done,
+            "stale_requests": self.stale_requests,
+            "device_clock_ms": self.clock.now_ms(),
+            **self.transport.counters.snapshot(),
+        }
+
+    def write_report(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(path.name + ".partial")
+        partial.write_text(json.dumps(self.report(), indent=1))
+        partial.replace(path)
+

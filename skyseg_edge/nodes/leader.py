@@ -1,0 +1,263 @@
+"""The leader process: segment the wide view, ask followers for detail, fuse what comes back.
+
+Per frame t (DESIGN section 1):
+1. capture the scene's wide low-definition view; SegFormer-B1 with LN adaptation gives the
+   coarse map and the attention maps; the coarse result is upsampled to the fused grid;
+2. select the top-k cells (k = followers alive now) and send each follower its PatchRequest;
+3. wait for the refinements until all arrived, their followers vanished, or `deadline_ms` passed;
+4. fuse what arrived (a missing box keeps the coarse result and marks the frame degraded) and
+   write the frame record and picture.
+
+Every captured frame gets a fused output. Results of an older frame are counted late and
+dropped; malformed messages are counted and dropped; a follower that vanishes (liveliness) gets
+no more cells, one that comes back gets cells again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
+from skyseg_edge.emulation.radio import Radio
+from skyseg_edge.metrics import confusion_matrix, mean_iou
+from skyseg_edge.mission import selection_config, selection_rng
+from skyseg_edge.nodes import stages
+from skyseg_edge.nodes.pictures import PictureWriter, frame_picture
+from skyseg_edge.nodes.records import FrameLog
+from skyseg_edge.config import MissionConfig
+from skyseg_edge.pipeline import LeaderModel, assign_cells, fuse, leader_step
+from skyseg_edge.progress import Progress
+from skyseg_edge.protocol import PatchRequest, RefinementResult
+from skyseg_edge.transport import FOLLOWER, LivelinessEvent, Transport
+from skyseg_edge.transport.keys import node_name
+
+log = logging.getLogger(__name__)
+
+INBOX_CAPACITY = 256
+POLL_S = 0.02
+
+
+@dataclass
+class Arrival:
+    """A refinement in hand: the message, when it arrived, and its modelled transfer."""
+
+    result: RefinementResult
+    transit: StageTime
+    delivery_ms: float
+
+
+class LeaderNode:
+    """The leader UAV of one mission of `frames` frames."""
+
+    def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, radio: Radio, *,
+                 config: MissionConfig, frames: int, followers: int, deadline_ms: float, out_dir: Path | None,
+                 pictures: bool = True, show_progress: bool = True):
+        self.world = world
+        self.model = model
+        self.transport = transport
+        self.clock = clock
+        self.radio = radio
+        self.config = config
+        self.frames = frames
+        self.followers_expected = followers
+        self.deadline_s = deadline_ms / 1000.0
+        self.out_dir = out_dir
+        self.show_progress = show_progress
+        self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_CAPACITY)
+        self.alive: set[int] = set()
+        self.log = FrameLog(out_dir)
+        self.pictures = PictureWriter() if pictures and out_dir is not None else None
+        self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
+        self.selection = selection_config(config)
+
+    # -- intake --------------------------------------------------------------------------
+
+    def _take(self, timeout_s: float) -> object | None:
+        """The next inbox item; liveliness events are applied here and not returned."""
+        try:
+            item = self.inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+        if isinstance(item, LivelinessEvent):
+            if item.role == FOLLOWER:
+                (self.alive.add if item.joined else self.alive.discard)(item.node_id)
+                log.info("follower %d %s", item.node_id, "joined" if item.joined else "left")
+            return item
+        return item
+
+    def _write_status(self, state: str) -> None:
+        """`status.json` in the output folder: `waiting` (with the followers alive) or `flying`,
+        for whoever watches the mission (the swarm launcher)."""
+        if self.out_dir is None:
+            return
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        partial = self.out_dir / "status.json.partial"
+        partial.write_text(json.dumps({"state": state, "alive": sorted(self.alive),
+                                       "expected": self.followers_expected}))
+        partial.replace(self.out_dir / "status.json")
+
+    def wait_for_followers(self, stop: threading.Event, timeout_s: float) -> set[int]:
+        """Wait until the expected followers are alive (or `timeout_s`); the ones alive."""
+        deadline = time.monotonic() + timeout_s
+        self._write_status("waiting")
+        while len(self.alive) < self.followers_expected and time.monotonic() < deadline and not stop.is_set():
+            item = self._take(POLL_S)
+            if isinstance(item, LivelinessEvent):
+                self._write_status("waiting")
+            elif item is not None:
+                self.transport.decode(item, num_classes=self.model.num_classes)  # counted, then dropped
+        if len(self.alive) < self.followers_expected:
+            log.warning("%d of %d followers alive after %.0f s; flying with those",
+                        len(self.alive), self.followers_expected, timeout_s)
+        return set(self.alive)
+
+    # -- one frame -----------------------------------------------------------------------
+
+    def _collect(self, frame_id: int, assignment: dict, stop: threading.Event) -> tuple[dict[int, Arrival], int]:
+        """Refinements of this frame until all arrived, their followers left, or the deadline."""
+        pending = set(assignment)
+        arrivals: dict[int, Arrival] = {}
+        late = 0
+        deadline = time.monotonic() + self.deadline_s
+        while pending and not stop.is_set() and time.monotonic() < deadline:
+            item = self._take(POLL_S)
+            if item is None:
+                continue
+            if isinstance(item, LivelinessEvent):
+                if not item.joined and item.node_id in pending:
+                    pending.discard(item.node_id)
+                continue
+            envelope = self.transport.decode(item, num_classes=self.model.num_classes)
+            if envelope is None:
+                continue
+            result = envelope.message
+            cell = assignment.get(result.follower_id)
+            if result.frame_id != frame_id or result.follower_id not in pending:
+                late += 1
+                log.info("dropped a late result of frame %d from follower %d", result.frame_id, result.follower_id)
+                continue
+            if result.patch != (cell.row, cell.col):
+                log.warning("follower %d answered patch %s, asked %s; dropped",
+                            result.follower_id, result.patch, (cell.row, cell.col))
+                continue
+            transfer = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms)
+            wall_ms = max(0.0, (item.received_wall_ns - envelope.sent_wall_ns) / 1e6)
+            arrivals[result.follower_id] = Arrival(
+                result, StageTime(wall_ms, transfer.delivery_ms - envelope.sent_device_ms), transfer.delivery_ms)
+            pending.discard(result.follower_id)
+        return arrivals, late
+
+    def run_frame(self, frame_id: int, stop: threading.Event) -> dict:
+        index = self.config.first_scene + frame_id
+        setup = self.world.setup
+        ground_truth = self.world.ground_truth(index)
+        times = FrameTimes()
+        started_wall = time.perf_counter()
+        started_device = self.clock.now_ms()
+
+        with self.clock.stage(stages.LEADER_CAPTURE, times, device_ms=stages.CAPTURE_DEVICE_MS):
+            image = self.world.leader_image(index)
+        live = sorted(self.alive)
+        output = leader_step(self.model, image, fused_hw=setup.fused_hw, grid=setup.grid,
+                             k=min(len(live), setup.grid[0] * setup.grid[1]), selection=self.selection,
+                             rng=selection_rng(self.config.seed, frame_id))
+        times.add(stages.LEADER_INFERENCE, self.clock.compute(self.model.checkpoint.model_name, image.shape[:2],
+                                                              output.timings_ms["leader_inference_ms"]))
+        times.add(stages.UPSAMPLE, self.clock.advance(output.timings_ms["upsample_ms"],
+                                                      device_ms=stages.INCLUDED_IN_INFERENCE_MS))
+        times.add(stages.SELECTION, self.clock.advance(output.timings_ms["selection_ms"]))
+
+        assignment = assign_cells(output.cells, live)
+        cells = self.world.cells(index)
+        geo = self.world.scene(index).geo
+        with self.clock.stage(stages.REQUEST_SEND, times):
+            for follower_id, cell in assignment.items():
+                box = cells[cell.index(setup.grid)]
+                request = PatchRequest(
+                    frame_id=frame_id, follower_id=follower_id, scene_index=index, patch=(cell.row, cell.col),
+                    grid=setup.grid, box=(box.x0, box.y0, box.x1, box.y1), box_gps=box.to_gps(geo),
+                    capture_hw=setup.follower_hw,
+                    deadline_device_ms=self.clock.now_ms() + self.deadline_s * 1000.0,
+                    participants=tuple(sorted(assignment)),
+                )
+                self.transport.send_patch_request(request, sent_device_ms=self.clock.now_ms())
+
+        wait_started = time.perf_counter()
+        arrivals, late = self._collect(frame_id, assignment, stop)
+        wait_wall_ms = (time.perf_counter() - wait_started) * 1000.0
+        wait_device_ms = self.clock.receive(max((a.delivery_ms for a in arrivals.values()), default=0.0))
+        times.add(stages.RESULT_WAIT, StageTime(wait_wall_ms, wait_device_ms))
+        for follower_id, arrival in sorted(arrivals.items()):
+            follower = node_name(FOLLOWER, follower_id)
+            timings = arrival.result.timings_ms
+            for stage in stages.FOLLOWER_STAGES:
+                times.add(f"{stage}/{follower}", StageTime(timings[f"{stage}_wall_ms"], timings[f"{stage}_device_ms"]))
+            times.add(f"{stages.RESULT_TRANSIT}/{follower}", arrival.transit)
+
+        with self.clock.stage(stages.FUSION, times):
+            refinements = {assignment[i].index(setup.grid): (a.result.labels, a.result.probabilities)
+                           for i, a in arrivals.items()}
+            fused = fuse(output, refinements, self.world.fused_boxes(index), self.config.fusion)
+        times.add(stages.E2E, StageTime((time.perf_counter() - started_wall) * 1000.0,
+                                        self.clock.now_ms() - started_device))
+
+        confusion = confusion_matrix(fused.labels, ground_truth, self.model.num_classes)
+        self.confusion += confusion
+        degraded = len(arrivals) < len(assignment) or len(live) < self.followers_expected
+        fused_boxes = self.world.fused_boxes(index)
+        record = {
+            "frame": frame_id,
+            "scene_index": index,
+            "degraded": degraded,
+            "followers_alive": live,
+            "cells": [{"follower": fid, "row": c.row, "col": c.col, "score": round(c.score, 6),
+                       "arrived": fid in arrivals} for fid, c in assignment.items()],
+            "stages": times.to_dict(),
+            "overrun_stages": times.overrun_stages,
+            "bytes": self.transport.counters.snapshot()["sent"]["by_frame"].get(str(frame_id), {}),
+            "bytes_received": self.transport.counters.snapshot()["received"]["by_frame"].get(str(frame_id), {}),
+            "late_results": late,
+            "miou": round(100 * mean_iou(confusion), 2),
+            "fused_shape": list(fused.labels.shape),
+            "fused_sha256": hashlib.sha256(np.ascontiguousarray(fused.labels).tobytes()).hexdigest(),
+        }
+        self.log.add(record)
+        if self.pictures is not None:
+            boxes = []
+            for fid, cell in assignment.items():
+                box = fused_boxes[cell.index(setup.grid)]
+                boxes.append((fid, (box.x0, box.y0, box.x1, box.y1), fid in arrivals))
+            title = f"frame {frame_id}  scene {index}  mIoU {record['miou']:.1f}%" + ("  DEGRADED" if degraded else "")
+            self.pictures.submit(self.out_dir / "frames" / f"frame-{frame_id:05d}.png", frame_picture,
+                                 image, output.coarse_labels, fused.labels, ground_truth, boxes, title)
+        return record
+
+    def run(self, stop: threading.Event, wait_timeout_s: float) -> list[dict]:
+        """Fly the mission; the frame records."""
+        self.transport.subscribe_results(self.inbox)
+        self.transport.subscribe_liveliness(self.inbox)
+        self.transport.announce()
+        self.wait_for_followers(stop, wait_timeout_s)
+        self._write_status("flying")
+        try:
+            with Progress(self.frames, "mission", enabled=self.show_progress) as bar:
+                for frame_id in range(self.frames):
+                    if stop.is_set():
+                        break
+                    record = self.run_frame(frame_id, stop)
+                    bar.update(1, mIoU=record["miou"], followers=len(record["followers_alive"]),
+                               degraded=sum(r["degraded"] for r in self.log.records))
+        finally:
+            if self.pictures is not None:
+                self.pictures.close()
+            self.log.close()
+        return self.log.records

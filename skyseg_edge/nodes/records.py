@@ -1,0 +1,126 @@
+"""Frame records and the mission summary.
+
+The leader writes one JSON record per frame to `frames.jsonl` as the frame completes, and at the
+end a `summary.json` built from the records and the byte counters of every node:
+
+- `frames`, `frames_complete`, `frames_degraded`, `followers`;
+- `bytes`: per message type (`patch_request`, `result`, `bnstats`) `messages`, `data_bytes`,
+  `payload_bytes`: requests as the leader sent them, results as the leader received them (late
+  ones included), BN stats as the followers sent them (from their own reports);
+- `bytes_per_follower_per_frame`: `result` (data bytes of one refinement) and `bnstats` (data
+  bytes one follower sends its peers in one frame);
+- `latency_ms`: per stage and `e2e`, `p50` / `p95` on the wall clock and `device_p50` /
+  `device_p95` on the device clock;
+- `fused_shape`, and `miou` (percent, over the confusion of all frames) when there is ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from skyseg_edge.metrics import iou_per_class, mean_iou
+
+MESSAGE_TYPES = ("patch_request", "result", "bnstats")
+
+
+def percentiles(values: Iterable[float]) -> dict[str, float]:
+    values = [v for v in values if v is not None]
+    if not values:
+        return {"p50": float("nan"), "p95": float("nan")}
+    return {"p50": round(float(np.percentile(values, 50)), 3), "p95": round(float(np.percentile(values, 95)), 3)}
+
+
+def stage_statistics(records: list[dict]) -> dict[str, dict[str, float]]:
+    """p50 / p95 of every stage (per-follower stages pooled by their prefix) on both clocks."""
+    wall: dict[str, list[float]] = defaultdict(list)
+    device: dict[str, list[float]] = defaultdict(list)
+    for record in records:
+        for name, times in record["stages"].items():
+            stage = name.split("/")[0]
+            wall[stage].append(times["wall_ms"])
+            device[stage].append(times["device_ms"])
+    statistics = {}
+    for stage in wall:
+        w, d = percentiles(wall[stage]), percentiles(device[stage])
+        statistics[stage] = {"p50": w["p50"], "p95": w["p95"], "device_p50": d["p50"], "device_p95": d["p95"]}
+    return statistics
+
+
+def merge_bytes(reports: Iterable[Mapping], direction: str) -> dict[str, dict[str, int]]:
+    """Sum the `<direction>.by_type` tallies (direction `sent` or `received`) of several nodes'
+    counter snapshots."""
+    total = {kind: {"messages": 0, "data_bytes": 0, "payload_bytes": 0} for kind in MESSAGE_TYPES}
+    for report in reports:
+        for kind, tally in report.get(direction, {}).get("by_type", {}).items():
+            if kind in total:
+                for field in total[kind]:
+                    total[kind][field] += int(tally[field])
+    return total
+
+
+def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
+              follower_counters: Iterable[Mapping] = (), confusion: np.ndarray | None,
+              class_names: tuple[str, ...], fused_hw: tuple[int, int], extra: Mapping | None = None) -> dict:
+    """The mission's summary.json (module docstring)."""
+    follower_counters = list(follower_counters)
+    sent = {
+        "patch_request": merge_bytes([leader_counters], "sent")["patch_request"],
+        "result": merge_bytes([leader_counters], "received")["result"],
+        "bnstats": merge_bytes(follower_counters, "sent")["bnstats"],
+    }
+    refinements = sum(len([c for c in r["cells"] if c["arrived"]]) for r in records)
+    participations = sum(len(r["cells"]) for r in records)
+    summary = {
+        "frames": len(records),
+        "frames_complete": sum(1 for r in records if not r["degraded"]),
+        "frames_degraded": sum(1 for r in records if r["degraded"]),
+        "followers": followers,
+        "bytes": sent,
+        "bytes_per_follower_per_frame": {
+            "result": sent["result"]["data_bytes"] // refinements if refinements else 0,
+            "bnstats": sent["bnstats"]["data_bytes"] // participations if participations else 0,
+        },
+        "latency_ms": stage_statistics(records),
+        "fused_shape": list(fused_hw),
+        "late_results": sum(r["late_results"] for r in records),
+        "malformed": dict(leader_counters.get("malformed", {})),
+    }
+    for counters in follower_counters:
+        for kind, count in counters.get("malformed", {}).items():
+            summary["malformed"][kind] = summary["malformed"].get(kind, 0) + count
+    if confusion is not None and confusion.sum() > 0:
+        summary["miou"] = round(100 * mean_iou(confusion), 2)
+        summary["iou_per_class"] = {
+            name: (None if np.isnan(iou) else round(100 * float(iou), 2))
+            for name, iou in zip(class_names, iou_per_class(confusion))
+        }
+    if extra:
+        summary.update(extra)
+    return summary
+
+
+class FrameLog:
+    """Appends frame records to `frames.jsonl` (if `out_dir`) and keeps them for the summary."""
+
+    def __init__(self, out_dir: Path | None):
+        self.records: list[dict] = []
+        self._file = None
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            self._file = open(out_dir / "frames.jsonl", "w", encoding="utf-8")
+
+    def add(self, record: dict) -> None:
+        self.records.append(record)
+        if self._file is not None:
+            self._file.write(json.dumps(record) + "\n")
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None

@@ -1,0 +1,174 @@
+"""The world the swarm flies over: the scenes of a data set, the weather, and the cameras.
+
+Every process builds the same `World` from the same options, so a follower that receives a box
+reproduces exactly the capture a real follower would make there, and the evaluator sees exactly
+what the swarm sees. Captures are seeded by (seed, scene index, camera position), never by
+which follower flies there, so the result does not depend on the assignment of cells.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from skyseg_edge.config import MissionConfig
+from skyseg_edge.data import (
+    CORRUPTIONS,
+    Box,
+    CameraSetup,
+    GeoReference,
+    Scene,
+    box_to_fused,
+    corrupt,
+    follower_capture,
+    fused_ground_truth,
+    leader_capture,
+    open_dataset,
+    selection_cells,
+)
+
+CLEAN = "clean"
+WEATHERS = (CLEAN, *CORRUPTIONS)
+
+#: Camera ids in capture seeds: the leader, followers (which add the box corner), and the
+#: single high-cost UAV of the baselines.
+_LEADER_CAMERA = 0
+_FOLLOWER_CAMERA = 1
+_SINGLE_UAV_CAMERA = 2
+
+
+@dataclass(frozen=True)
+class Weather:
+    """A test-time shift: `clean` or one of the corruptions at severity 1-5."""
+
+    corruption: str = CLEAN
+    severity: int = 5
+
+    def __post_init__(self) -> None:
+        if self.corruption not in WEATHERS:
+            raise ValueError(f"unknown weather {self.corruption!r}; valid: {', '.join(WEATHERS)}")
+        if not 1 <= self.severity <= 5:
+            raise ValueError(f"severity must be 1..5, got {self.severity}")
+
+    def apply(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        if self.corruption == CLEAN:
+            return image
+        return corrupt(image, self.corruption, self.severity, rng)
+
+
+class World:
+    """Scenes of one data set split seen through the swarm's cameras under one weather.
+
+    dataset: an `open_dataset` spec (`synthetic[:SEED]`, `sdd:PATH`, `floodnet:PATH`).
+    setup: the camera setup; None takes the data set's own.
+    cache_dir: where generated scenes are kept as .npy files, so that several processes (and
+    repeated frames) do not generate the same scene again.
+    """
+
+    def __init__(self, dataset: str = "synthetic", split: str = "test", *, setup: CameraSetup | None = None,
+                 weather: Weather = Weather(), seed: int = 0, cache_dir: str | Path | None = None):
+        self.spec = dataset
+        self.split = split
+        self.dataset = open_dataset(dataset, split)
+        self.setup = setup or self.dataset.camera
+        self.weather = weather
+        self.seed = seed
+        self.cache_dir = Path(cache_dir) if cache_dir else None
+        self._last: tuple[int, Scene] | None = None
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return tuple(self.dataset.class_names)
+
+    def scene(self, index: int) -> Scene:
+        """Scene `index` of the split (the last one is kept in memory)."""
+        if self._last is not None and self._last[0] == index:
+            return self._last[1]
+        scene = self._cached(index) if self.cache_dir else self.dataset[index]
+        self._last = (index, scene)
+        return scene
+
+    def _cached(self, index: int) -> Scene:
+        stem = self.cache_dir / f"{self.split}-{index:06d}"
+        paths = {part: stem.with_suffix(f".{part}") for part in ("image.npy", "labels.npy", "meta.json")}
+        if all(path.exists() for path in paths.values()):
+            meta = json.loads(paths["meta.json"].read_text())
+            return Scene(
+                image=np.load(paths["image.npy"], mmap_mode="r"),
+                labels=np.load(paths["labels.npy"], mmap_mode="r"),
+                class_names=tuple(meta["class_names"]),
+                geo=GeoReference(**meta["geo"]),
+                name=meta["name"],
+            )
+        scene = self.dataset[index]
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        meta = {"class_names": list(scene.class_names), "geo": dataclasses.asdict(scene.geo), "name": scene.name}
+        # Write under a temporary name and rename, so a concurrent reader never sees half a file.
+        for part, write in (
+            ("image.npy", lambda f: np.save(f, scene.image)),
+            ("labels.npy", lambda f: np.save(f, scene.labels)),
+            ("meta.json", lambda f: f.write(json.dumps(meta).encode())),
+        ):
+            partial = paths[part].with_name(f"{paths[part].name}.{os.getpid()}.tmp")
+            with open(partial, "wb") as f:
+                write(f)
+            partial.replace(paths[part])
+        return scene
+
+    def prepare(self, indices) -> None:
+        """Generate and cache these scenes ahead of a mission (needs a cache_dir)."""
+        for index in indices:
+            self._cached(index)
+
+    def scene_hw(self, index: int) -> tuple[int, int]:
+        return tuple(self.scene(index).labels.shape[:2])
+
+    def cells(self, index: int) -> list[Box]:
+        """The selection grid's cells in scene pixels, row-major."""
+        return selection_cells(self.scene_hw(index), self.setup.grid)
+
+    def fused_boxes(self, index: int) -> list[Box]:
+        """The same cells in fused-map pixels."""
+        scene_hw = self.scene_hw(index)
+        return [box_to_fused(box, scene_hw, self.setup.fused_hw) for box in self.cells(index)]
+
+    def leader_image(self, index: int) -> np.ndarray:
+        """The leader's wide low-definition capture, (leader_h, leader_w, 3) uint8."""
+        rng = np.random.default_rng([self.seed, index, _LEADER_CAMERA])
+        image = leader_capture(self.scene(index), self.setup, rng=rng)
+        return self.weather.apply(image, rng)
+
+    def follower_image(self, index: int, box: Box) -> np.ndarray:
+        """A follower's high-definition capture of `box`, (follower_h, follower_w, 3) uint8."""
+        rng = np.random.default_rng([self.seed, index, _FOLLOWER_CAMERA, box.x0, box.y0])
+        image = follower_capture(self.scene(index), box, self.setup, rng=rng)
+        return self.weather.apply(image, rng)
+
+    def single_uav_image(self, index: int) -> np.ndarray:
+        """The baselines' capture: one high-cost UAV sees the whole scene at the fused size,
+        (fused_h, fused_w, 3) uint8, with the same ground detail as a follower's cell."""
+        rng = np.random.default_rng([self.seed, index, _SINGLE_UAV_CAMERA])
+        setup = dataclasses.replace(self.setup, leader_hw=self.setup.fused_hw)
+        image = leader_capture(self.scene(index), setup, rng=rng)
+        return self.weather.apply(image, rng)
+
+    def ground_truth(self, index: int) -> np.ndarray:
+        """Labels on the fused grid, (fused_h, fused_w)."""
+        return fused_ground_truth(self.scene(index), self.setup)
+
+
+def mission_world(config: MissionConfig) -> World:
+    """The world of a mission: its data set and split, cameras (size, grid, sensor) and weather."""
+    dataset = open_dataset(config.dataset, config.split)
+    base = {"sdd": CameraSetup(), "floodnet": CameraSetup.floodnet()}.get(config.camera, dataset.camera)
+    setup = dataclasses.replace(base, grid=tuple(config.grid), low_cost=config.low_cost)
+    return World(config.dataset, config.split, setup=setup, weather=Weather(config.corruption, config.severity),
+                 seed=config.seed, cache_dir=config.scene_cache or None)

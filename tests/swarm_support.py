@@ -1,0 +1,91 @@
+"""Helpers for the tests that start real swarm processes (imported by the tests, not collected)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from skyseg_edge.adapt import record_bn_statistics, record_ln_statistics
+from skyseg_edge.data import FLOODNET_CLASSES
+from skyseg_edge.models import create, save_checkpoint
+
+#: Small enough for CI, large enough that BN statistics travel between followers.
+TEST_FRAMES = 3
+
+
+def random_weights(tmp_dir: Path) -> tuple[Path, Path]:
+    """Checkpoints for mission tests: random-init models with recorded source statistics.
+
+    The runtime's behaviour (bytes, faults, equality with the in-process pipeline) does not
+    depend on what the models learned, and random weights keep these tests independent of the
+    shipped checkpoints.
+    """
+    leader, follower = tmp_dir / "leader.pt", tmp_dir / "follower.pt"
+    if not leader.exists():
+        torch.manual_seed(0)
+        images = [torch.randn(1, 3, 400, 600) for _ in range(2)]
+        model = create("segformer-b1", len(FLOODNET_CLASSES))
+        save_checkpoint(leader, model, class_names=FLOODNET_CLASSES, norm_stats=record_ln_statistics(model, images))
+        model = create("deeplabv3plus-mobilenetv2", len(FLOODNET_CLASSES))
+        save_checkpoint(follower, model, class_names=FLOODNET_CLASSES, norm_stats=record_bn_statistics(model, images))
+    return leader, follower
+
+
+def skyseg(*args: str) -> list[str]:
+    return [sys.executable, "-m", "skyseg_edge", *args]
+
+
+def start(args: list[str], log: Path, **kwargs) -> subprocess.Popen:
+    log.parent.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen(args, stdout=open(log, "w"), stderr=subprocess.STDOUT, start_new_session=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"}, **kwargs)
+
+
+def stop_all(processes) -> None:
+    for process in processes:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+
+
+def frames_written(out_dir: Path) -> list[dict]:
+    path = out_dir / "frames.jsonl"
+    if not path.exists():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            records.append(json.loads(line))
+        except ValueError:
+            break
+    return records
+
+
+def wait_for(condition, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.1)
+
+
+def processes_mentioning(text: str) -> list[tuple[int, str]]:
+    """(pid, command line) of live processes whose command line contains `text` (not this one)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmdline:
+            found.append((int(entry.name), cmdline))
+    return found

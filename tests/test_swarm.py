@@ -1,0 +1,169 @@
+"""The distributed runtime end to end: real leader and follower processes over Zenoh on loopback."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from skyseg_edge.config import MissionConfig
+from skyseg_edge.mission import InProcessSwarm
+from skyseg_edge.models import load_checkpoint
+from skyseg_edge.pipeline import FollowerModel, LeaderModel
+from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
+from skyseg_edge.world import mission_world
+from swarm_support import (
+    TEST_FRAMES,
+    frames_written,
+    processes_mentioning,
+    random_weights,
+    skyseg,
+    start,
+    stop_all,
+    wait_for,
+)
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    return random_weights(tmp_path_factory.mktemp("weights"))
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory, weights):
+    """One L-3F mission with adaptation on, shared by the tests that only read its output."""
+    out = tmp_path_factory.mktemp("mission")
+    leader, follower = weights
+    completed = subprocess.run(
+        skyseg("swarm", "--followers", "3", "--frames", str(TEST_FRAMES), "--out", str(out), "--quiet",
+               "--leader-weights", str(leader), "--follower-weights", str(follower), "--corruption", "fog",
+               "--severity", "3"),
+        capture_output=True, text=True, timeout=240,
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    return out, completed.stdout
+
+
+def test_leader_and_three_followers_fly_frames_with_the_papers_byte_counts(mission):
+    out, stdout = mission
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == TEST_FRAMES and summary["frames_complete"] == TEST_FRAMES
+    assert summary["frames_degraded"] == 0 and summary["followers"] == 3
+    results, bnstats = summary["bytes"]["result"], summary["bytes"]["bnstats"]
+    assert results["messages"] == 3 * TEST_FRAMES and results["data_bytes"] == 3 * TEST_FRAMES * 1_440_000
+    assert bnstats["messages"] == 6 * TEST_FRAMES and bnstats["data_bytes"] == 6 * TEST_FRAMES * 71_488
+    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976}
+    assert summary["bytes"]["patch_request"]["messages"] == 3 * TEST_FRAMES
+    assert results["payload_bytes"] < results["data_bytes"] * 1.01
+    assert summary["fused_shape"] == [800, 1200]
+    for stage in ("leader_inference", "selection", "follower_inference", "result_transit", "fusion", "e2e"):
+        assert {"p50", "p95", "device_p50", "device_p95"} <= set(summary["latency_ms"][stage])
+    assert 0 <= summary["miou"] <= 100
+    records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    assert [r["frame"] for r in records] == list(range(TEST_FRAMES))
+    assert all(len(r["cells"]) == 3 and all(c["arrived"] for c in r["cells"]) for r in records)
+    assert len(list((out / "frames").glob("frame-*.png"))) == TEST_FRAMES
+    assert "per follower per frame: result 1,440,000 B, BN stats 142,976 B" in stdout
+    assert not processes_mentioning(str(out))
+
+
+def test_swarm_fused_maps_equal_the_in_process_pipeline(mission, weights):
+    out, _ = mission
+    leader_weights, follower_weights = weights
+    torch.set_num_threads(1)  # as in every swarm process on this machine
+    config = MissionConfig(corruption="fog", severity=3)
+    world = mission_world(config)
+    swarm = InProcessSwarm(
+        world,
+        LeaderModel(load_checkpoint(leader_weights), adapt=True),
+        {i: FollowerModel(load_checkpoint(follower_weights), adapt=True) for i in (1, 2, 3)},
+        config,
+    )
+    records = frames_written(out)
+    for record in records:
+        frame = swarm.run_frame(record["frame"])
+        assert [(c["follower"], c["row"], c["col"]) for c in record["cells"]] == \
+            [(i, c.row, c.col) for i, c in frame.assignment.items()]
+        digest = hashlib.sha256(np.ascontiguousarray(frame.fused.labels).tobytes()).hexdigest()
+        assert record["fused_sha256"] == digest, f"frame {record['frame']} differs"
+
+
+def test_killing_a_follower_mid_run_degrades_its_cells_and_the_run_ends(tmp_path, weights):
+    leader, follower = weights
+    frames = 6
+    swarm = start(skyseg("swarm", "--followers", "3", "--frames", str(frames), "--out", str(tmp_path), "--quiet",
+                         "--leader-weights", str(leader), "--follower-weights", str(follower),
+                         "--no-pictures", "--deadline-ms", "8000"), tmp_path / "swarm.log")
+    try:
+        wait_for(lambda: len(frames_written(tmp_path)) >= 2, 180, "two frames")
+        victims = [pid for pid, cmdline in processes_mentioning(str(tmp_path / "follower-2.json"))]
+        assert len(victims) == 1, "follower 2 is not running"
+        os.kill(victims[0], signal.SIGKILL)
+        assert swarm.wait(timeout=240) == 0, (tmp_path / "swarm.log").read_text()
+    finally:
+        stop_all([swarm])
+    records = frames_written(tmp_path)
+    assert [r["frame"] for r in records] == list(range(frames))
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["frames"] == frames
+    after_kill = records[4:]
+    assert all(2 not in r["followers_alive"] for r in after_kill)
+    assert all(len(r["cells"]) == 2 and all(c["follower"] != 2 for c in r["cells"]) for r in after_kill)
+    assert summary["frames_degraded"] >= 1
+    assert not processes_mentioning(str(tmp_path))
+
+
+def test_ctrl_c_on_swarm_leaves_no_process(tmp_path, weights):
+    leader, follower = weights
+    swarm = start(skyseg("swarm", "--followers", "2", "--frames", "50", "--out", str(tmp_path), "--quiet",
+                         "--leader-weights", str(leader), "--follower-weights", str(follower), "--no-pictures"),
+                  tmp_path / "swarm.log")
+    try:
+        wait_for(lambda: len(frames_written(tmp_path)) >= 1, 180, "the first frame")
+        swarm.send_signal(signal.SIGINT)
+        swarm.wait(timeout=30)
+    finally:
+        stop_all([swarm])
+    time.sleep(0.5)
+    assert not processes_mentioning(str(tmp_path))
+
+
+def test_garbage_on_every_key_is_counted_and_nothing_crashes(tmp_path, weights):
+    leader_weights, follower_weights = weights
+    port = free_loopback_ports(1)[0]
+    endpoint = loopback_endpoint(port)
+    common = ["--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights)]
+    followers = [start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen", loopback_endpoint(0),
+                              "--report", str(tmp_path / f"follower-{i}.json"), *common),
+                       tmp_path / f"follower-{i}.log") for i in (1, 2)]
+    injector = start([sys.executable, str(Path(__file__).with_name("garbage_injector.py")), "skyseg", endpoint, "2"],
+                     tmp_path / "injector.log")
+    leader = start(skyseg("leader", "--followers", "2", "--frames", "3", "--out", str(tmp_path), "--quiet",
+                          "--listen", endpoint, "--no-pictures", *common), tmp_path / "leader.log")
+    try:
+        assert leader.wait(timeout=240) == 0, (tmp_path / "leader.log").read_text()
+        for follower in followers:
+            started = time.monotonic()
+            follower.send_signal(signal.SIGTERM)
+            assert follower.wait(timeout=5) == 0
+            assert time.monotonic() - started < 5
+    finally:
+        stop_all([injector, leader, *followers])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["frames"] == 3 and summary["frames_complete"] == 3
+    assert summary["malformed"].get("result", 0) > 0
+    for i in (1, 2):
+        report = json.loads((tmp_path / f"follower-{i}.json").read_text())
+        assert report["frames"] == 3
+        assert report["malformed"].get("patch", 0) > 0 and report["malformed"].get("bnstats", 0) > 0
