@@ -15,8 +15,14 @@ from skyseg_edge import __version__
 
 #: Subcommands in the order `--help` lists them; each is `skyseg_edge.commands.<module>`.
 COMMANDS: dict[str, str] = {
+    "swarm": "swarm",
+    "leader": "leader",
+    "follower": "follower",
     "models": "models",
+    "scenes": "scenes",
     "train": "train",
+    "eval": "eval",
+    "deploy": "deploy",
 }
 
 
