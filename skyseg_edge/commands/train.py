@@ -1,0 +1,79 @@
+"""Train a UAV role's model on the synthetic training split and write its fp16 checkpoint.
+
+Roles: `leader` (SegFormer-B1 on 600x400 leader views), `follower` (DeepLabv3+ / MobileNetV2 on
+600x400 follower views of one 2x2 cell), `follower-segformer` (SegFormer-B1 on follower views,
+for the Seg_* fusion variants). `all` trains the three in turn. Views are rendered once into
+--cache-dir; the training state is saved to --work-dir every --checkpoint-every steps, and
+--resume carries on from it. The checkpoint lands in the package's weights/ unless --out says
+otherwise, with the LN/BN source statistics that adaptation starts from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import sys
+
+HELP = "train the leader / follower models on synthetic scenes"
+
+#: Per-role defaults that differ from TrainConfig's (learning rate, steps).
+ROLE_DEFAULTS = {
+    "leader": {},
+    "follower": {"lr": 1e-3},
+    "follower-segformer": {},
+}
+
+
+def _size(text: str) -> tuple[int, int]:
+    """'WIDTHxHEIGHT' -> (height, width)."""
+    try:
+        width, height = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 256x256, got {text!r}") from None
+    if width <= 0 or height <= 0:
+        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
+    return height, width
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("role", choices=["leader", "follower", "follower-segformer", "all"])
+    parser.add_argument("--steps", type=int, help="optimiser steps (default 3000)")
+    parser.add_argument("--batch-size", type=int, help="crops per step (default 8)")
+    parser.add_argument("--crop", type=_size, help="training crop WIDTHxHEIGHT (default 256x256)")
+    parser.add_argument("--lr", type=float, help="peak learning rate (default 6e-4; follower 1e-3)")
+    parser.add_argument("--seed", type=int, help="random seed (default 0)")
+    parser.add_argument("--train-scenes", type=int, help="training scenes to render (default 600)")
+    parser.add_argument("--val-scenes", type=int, help="validation scenes (default 24)")
+    parser.add_argument("--val-every", type=int, help="validate every N steps (default 250)")
+    parser.add_argument("--checkpoint-every", type=int, help="save the resumable state every N steps (default 100)")
+    parser.add_argument("--threads", type=int, help="torch threads (default 2)")
+    parser.add_argument("--cache-dir", help="where rendered views are kept (default .cache/views)")
+    parser.add_argument("--work-dir", help="where the resumable state is kept (default .cache/train)")
+    parser.add_argument("--out", help="checkpoint path (default: the package's weights/ file of the role)")
+    parser.add_argument("--resume", action="store_true", help="carry on from the saved state of --work-dir")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from skyseg_edge.training import TrainConfig, train
+
+    overrides = {
+        "steps": args.steps, "batch_size": args.batch_size, "crop_hw": args.crop, "lr": args.lr,
+        "seed": args.seed, "train_scenes": args.train_scenes, "val_scenes": args.val_scenes,
+        "val_every": args.val_every, "checkpoint_every": args.checkpoint_every, "threads": args.threads,
+        "cache_dir": args.cache_dir, "work_dir": args.work_dir, "out": args.out,
+    }
+    roles = list(ROLE_DEFAULTS) if args.role == "all" else [args.role]
+    if args.out and len(roles) > 1:
+        print("error: --out names one file; train one role at a time with it", file=sys.stderr)
+        return 2
+    command = "skyseg-edge " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    for role in roles:
+        values = {**ROLE_DEFAULTS[role], **{k: v for k, v in overrides.items() if v is not None}}
+        config = dataclasses.replace(TrainConfig(role=role), **values)
+        summary = train(config, resume=args.resume, show_progress=not args.quiet, command=command)
+        print(json.dumps({k: summary[k] for k in ("role", "model", "steps", "train_time_s", "val_miou")}))
+        print(f"wrote {config.output_path}")
+    return 0
