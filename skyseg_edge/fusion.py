@@ -87,10 +87,12 @@ def fuse_refinements(
         refined_labels, refined_probabilities = _fit_to_box(refinement)
         region = (slice(y0, y1), slice(x0, x1))
         if method == "replacement":
-            wins = np.ones(refined_labels.shape, dtype=bool)
-        else:
-            wins = refined_probabilities > probabilities[region]
-        labels[region][wins] = refined_labels[wins]
-        probabilities[region][wins] = refined_probabilities[wins]
-        source[region][wins] = key
+            labels[region] = refined_labels
+            probabilities[region] = refined_probabilities
+            source[region] = key
+            continue
+        wins = refined_probabilities > probabilities[region]
+        np.copyto(labels[region], refined_labels, where=wins)
+        np.copyto(probabilities[region], refined_probabilities, where=wins)
+        np.copyto(source[region], np.int16(key), where=wins)
     return FusedMap(labels=labels, probabilities=probabilities, source=source)

@@ -167,3 +167,49 @@ def test_garbage_on_every_key_is_counted_and_nothing_crashes(tmp_path, weights):
         report = json.loads((tmp_path / f"follower-{i}.json").read_text())
         assert report["frames"] == 3
         assert report["malformed"].get("patch", 0) > 0 and report["malformed"].get("bnstats", 0) > 0
+
+
+def test_a_follower_that_comes_back_rejoins(tmp_path, weights):
+    leader_weights, follower_weights = weights
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0])
+    common = ["--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights)]
+
+    def follower(i, log):
+        return start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen", loopback_endpoint(0),
+                            *common), tmp_path / log)
+
+    first, second = follower(1, "follower-1.log"), follower(2, "follower-2.log")
+    leader = start(skyseg("leader", "--followers", "2", "--frames", "12", "--out", str(tmp_path), "--quiet",
+                          "--listen", endpoint, "--no-pictures", *common), tmp_path / "leader.log")
+    processes = [first, second, leader]
+    try:
+        wait_for(lambda: len(frames_written(tmp_path)) >= 2, 180, "two frames")
+        os.kill(second.pid, signal.SIGKILL)
+        wait_for(lambda: any(2 not in r["followers_alive"] for r in frames_written(tmp_path)), 120,
+                 "a frame without follower 2")
+        processes.append(follower(2, "follower-2-again.log"))
+        assert leader.wait(timeout=300) == 0, (tmp_path / "leader.log").read_text()
+    finally:
+        stop_all(processes)
+    records = frames_written(tmp_path)
+    assert len(records) == 12
+    without = [i for i, r in enumerate(records) if 2 not in r["followers_alive"]]
+    assert without and without[-1] < 11, "follower 2 never came back"
+    assert any(2 in [c["follower"] for c in r["cells"]] for r in records[without[-1] + 1:])
+
+
+def test_results_past_the_deadline_are_counted_late_and_every_frame_is_still_fused(tmp_path, weights):
+    leader_weights, follower_weights = weights
+    completed = subprocess.run(
+        skyseg("swarm", "--followers", "2", "--frames", "3", "--out", str(tmp_path), "--quiet", "--no-pictures",
+               "--deadline-ms", "1", "--leader-weights", str(leader_weights),
+               "--follower-weights", str(follower_weights)),
+        capture_output=True, text=True, timeout=240,
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    records = frames_written(tmp_path)
+    assert summary["frames"] == 3 and summary["frames_degraded"] == 3
+    assert all(not any(c["arrived"] for c in r["cells"]) for r in records)
+    assert all(r["fused_shape"] == [800, 1200] for r in records)
+    assert summary["late_results"] >= 2
