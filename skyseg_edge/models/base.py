@@ -54,11 +54,17 @@ def check_pixel_values(pixel_values: Tensor, model_name: str) -> None:
         )
 
 
-def init_weights(model: nn.Module) -> None:
+#: Std of the final classifier's weights (mmsegmentation's decode heads): a fresh model then
+#: starts with small logits, i.e. a near-uniform prediction and a loss near log(classes).
+CLASSIFIER_INIT_STD = 0.01
+
+
+def init_weights(model: nn.Module, classifier: nn.Conv2d) -> None:
     """Training-from-scratch initialisation shared by the models here.
 
     Linear: truncated normal, std 0.02 (SegFormer's reference code); conv: He normal over fan-out
-    (SegFormer's and torchvision's MobileNetV2); norms: weight 1, bias 0; all biases 0.
+    (SegFormer's and torchvision's MobileNetV2), except the final `classifier`: normal with
+    CLASSIFIER_INIT_STD; norms: weight 1, bias 0; all biases 0.
     """
     for module in model.modules():
         if isinstance(module, nn.Linear):
@@ -69,3 +75,4 @@ def init_weights(model: nn.Module) -> None:
             nn.init.ones_(module.weight)
         if isinstance(module, (nn.Linear, nn.Conv2d, nn.LayerNorm, nn.BatchNorm2d)) and module.bias is not None:
             nn.init.zeros_(module.bias)
+    nn.init.normal_(classifier.weight, std=CLASSIFIER_INIT_STD)

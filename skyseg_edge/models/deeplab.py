@@ -193,7 +193,7 @@ class DeepLabV3Plus(nn.Module):
         self.backbone = MobileNetV2Backbone()
         self.aspp = ASPP(self.backbone.out_channels)
         self.decoder = Decoder(self.backbone.low_level_channels, num_classes)
-        init_weights(self)
+        init_weights(self, self.decoder.classifier)
         # Channels-last convs: 117 ms against 145 ms at 600x400, batch 1, 2 threads.
         self.to(memory_format=torch.channels_last)
 

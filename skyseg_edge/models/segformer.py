@@ -335,7 +335,7 @@ class SegFormer(nn.Module):
         # Nested as transformers' `SegformerModel.encoder`, for its state-dict names.
         self.segformer = nn.ModuleDict({"encoder": MixTransformerEncoder(config)})
         self.decode_head = AllMlpDecoder(config, num_classes)
-        init_weights(self)
+        init_weights(self, self.decode_head.classifier)
         self.to(memory_format=torch.channels_last)
 
     def forward(self, pixel_values: Tensor, output_attentions: bool = False) -> SegmentationOutput:
