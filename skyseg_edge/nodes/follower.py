@@ -31,7 +31,7 @@ from skyseg_edge.emulation.radio import Radio
 from skyseg_edge.nodes import stages
 from skyseg_edge.pipeline import FollowerModel, follower_step
 from skyseg_edge.protocol import BnStats, Envelope, PatchRequest, RefinementResult
-from skyseg_edge.transport import LivelinessEvent, Received, Transport
+from skyseg_edge.transport import FOLLOWER, LivelinessEvent, Received, Transport
 from skyseg_edge.transport.keys import node_name
 from skyseg_edge.world import World
 
@@ -72,6 +72,8 @@ class FollowerNode:
     def _take(self, item) -> None:
         """Sort one inbox item: BN statistics into the bank, requests into the pending queue."""
         if isinstance(item, LivelinessEvent):
+            if item.joined and item.role == FOLLOWER:
+                self.transport.prepare_publishers([item.node_id])
             return
         envelope = self.transport.decode(item, num_classes=self.model.num_classes, **self._bn_check)
         if envelope is None:
@@ -157,6 +159,8 @@ class FollowerNode:
     def run(self, stop: threading.Event) -> None:
         self.transport.subscribe_patch_requests(self.inbox)
         self.transport.subscribe_bnstats(self.inbox)
+        self.transport.subscribe_liveliness(self.inbox)
+        self.transport.prepare_publishers([])
         self.transport.announce()
         log.info("%s ready (swarm %s)", self.name, self.config.swarm)
         while not stop.is_set():

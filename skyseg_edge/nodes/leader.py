@@ -90,6 +90,8 @@ class LeaderNode:
         if isinstance(item, LivelinessEvent):
             if item.role == FOLLOWER:
                 (self.alive.add if item.joined else self.alive.discard)(item.node_id)
+                if item.joined:
+                    self.transport.prepare_publishers([item.node_id])
                 log.info("follower %d %s", item.node_id, "joined" if item.joined else "left")
             return item
         return item

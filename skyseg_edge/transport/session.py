@@ -26,6 +26,7 @@ import logging
 import queue
 import threading
 import time
+from collections.abc import Iterable
 
 import zenoh
 
@@ -145,6 +146,23 @@ class Transport:
             self._check_open()
             if self._token is None:
                 self._token = self._session.liveliness().declare_token(self._alive_key)
+
+    def prepare_publishers(self, follower_ids: Iterable[int]) -> None:
+        """Declare now the publishers this node will use towards these followers: the leader's
+        patch-request keys; a follower's own result key and its BN-stat keys to the others.
+
+        Through a router, a peer learns where the subscribers of a key are only after it has
+        declared a publisher for it; until the router answers, puts also go to the router,
+        which drops them. Declaring ahead (when a follower joins) keeps the first message of
+        each link from crossing the network twice.
+        """
+        if self.role == keys.LEADER:
+            wanted = [keys.patch_key(self.swarm, i) for i in follower_ids]
+        else:
+            wanted = [keys.result_key(self.swarm, self.node_id)]
+            wanted += [keys.bnstats_key(self.swarm, i, self.node_id) for i in follower_ids if i != self.node_id]
+        for key in wanted:
+            self._publisher(key)
 
     def close(self) -> None:
         """Close the session (token, subscriptions and publishers go with it). Idempotent."""
