@@ -100,13 +100,13 @@ class KernelCheckResult:
         return self.modelled_total_ms / self.measured_total_ms - 1.0
 
 
-def netns_unavailable_reason() -> str | None:
-    """Why the check cannot run here, or None."""
+def netns_unavailable_reason(purpose: str = "the kernel check") -> str | None:
+    """Why `purpose` (network namespaces, veth pairs and tc) cannot run here, or None."""
     if os.geteuid() != 0:
-        return "the kernel check needs root (network namespaces and tc)"
+        return f"{purpose} needs root (network namespaces and tc)"
     missing = [tool for tool in ("ip", "tc") if shutil.which(tool) is None]
     if missing:
-        return f"the kernel check needs {' and '.join(missing)} (iproute2)"
+        return f"{purpose} needs {' and '.join(missing)} (iproute2)"
     return None
 
 
@@ -116,17 +116,44 @@ def _run(*command: str) -> None:
         raise RuntimeError(f"{' '.join(command)} failed: {completed.stderr.strip()}")
 
 
+def list_namespaces(prefix: str) -> list[str]:
+    """Names of the network namespaces that start with `prefix`."""
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=False).stdout
+    return [line.split()[0] for line in listed.splitlines() if line.startswith(prefix)]
+
+
 def list_own_namespaces() -> list[str]:
     """Namespaces left by this process (names start with the prefix and this pid)."""
-    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=False).stdout
-    own = f"{NAMESPACE_PREFIX}{os.getpid()}-"
-    return [line.split()[0] for line in listed.splitlines() if line.startswith(own)]
+    return list_namespaces(f"{NAMESPACE_PREFIX}{os.getpid()}-")
 
 
 def remove_namespaces(names: Sequence[str]) -> None:
     """Delete namespaces (their veth ends go with them); missing ones are ignored."""
     for name in names:
         subprocess.run(["ip", "netns", "delete", name], capture_output=True, check=False)
+
+
+def add_veth_pair(namespace_a: str, device_a: str, namespace_b: str, device_b: str) -> None:
+    """A veth pair with end `device_a` in `namespace_a` and end `device_b` in `namespace_b`."""
+    _run(
+        "ip", "link", "add", device_a, "netns", namespace_a, "type", "veth",
+        "peer", "name", device_b, "netns", namespace_b,
+    )  # fmt: skip
+
+
+def configure_interface(namespace: str, device: str, address_cidr: str) -> None:
+    """Give `device` in `namespace` the address `address_cidr` (e.g. 10.0.0.2/24); bring it and lo up."""
+    _run("ip", "-n", namespace, "addr", "add", address_cidr, "dev", device)
+    _run("ip", "-n", namespace, "link", "set", device, "up")
+    _run("ip", "-n", namespace, "link", "set", "lo", "up")
+
+
+def add_tbf(namespace: str, device: str, rate_bit_s: int) -> None:
+    """Shape what `device` (in `namespace`) sends with tbf at `rate_bit_s`; the queue delays, never drops."""
+    _run(
+        "ip", "netns", "exec", namespace, "tc", "qdisc", "add", "dev", device, "root", "tbf",
+        "rate", f"{rate_bit_s}bit", "burst", str(TBF_BURST_BYTES), "limit", str(TBF_LIMIT_BYTES),
+    )  # fmt: skip
 
 
 class ShapedVethPair:
@@ -157,19 +184,11 @@ class ShapedVethPair:
         sender_ip, receiver_ip, prefix = _SUBNET
         _run("ip", "netns", "add", self.sender_ns)
         _run("ip", "netns", "add", self.receiver_ns)
-        _run(
-            "ip", "link", "add", self._sender_dev, "netns", self.sender_ns, "type", "veth",
-            "peer", "name", self._receiver_dev, "netns", self.receiver_ns,
-        )  # fmt: skip
+        add_veth_pair(self.sender_ns, self._sender_dev, self.receiver_ns, self._receiver_dev)
         ends = ((self.sender_ns, self._sender_dev, sender_ip), (self.receiver_ns, self._receiver_dev, receiver_ip))
         for ns, dev, address in ends:
-            _run("ip", "-n", ns, "addr", "add", f"{address}/{prefix}", "dev", dev)
-            _run("ip", "-n", ns, "link", "set", dev, "up")
-            _run("ip", "-n", ns, "link", "set", "lo", "up")
-        _run(
-            "ip", "netns", "exec", self.sender_ns, "tc", "qdisc", "add", "dev", self._sender_dev, "root", "tbf",
-            "rate", f"{self.tbf_rate_bit_s}bit", "burst", str(TBF_BURST_BYTES), "limit", str(TBF_LIMIT_BYTES),
-        )  # fmt: skip
+            configure_interface(ns, dev, f"{address}/{prefix}")
+        add_tbf(self.sender_ns, self._sender_dev, self.tbf_rate_bit_s)
 
     def remove(self) -> None:
         remove_namespaces([self.sender_ns, self.receiver_ns])

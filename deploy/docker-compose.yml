@@ -1,0 +1,92 @@
+# A SkySeg swarm: a Zenoh router, the leader UAV and three follower UAVs, one container each.
+#
+#   docker compose -f deploy/docker-compose.yml up --build --exit-code-from leader
+#
+# flies one mission (20 frames) and stops when the leader is done; the results (frames.jsonl,
+# summary.json, leader.json, follower-N.json, pictures) are in the `results` volume, under
+# mission/. Without Docker, `skyseg-edge deploy netns up` runs this same file in network
+# namespaces (docs/deployment.md).
+#
+# Addressing: fixed addresses on one bridge network. The router is the only address every UAV
+# must know (deploy/zenoh/peer.json5 connects to it); each UAV listens on its own address
+# (SKYSEG_ZENOH_LISTEN), which the router's gossip hands to the others, so data flows UAV to
+# UAV. To move the swarm to another subnet, change the subnet and every ipv4_address here,
+# each SKYSEG_ZENOH_LISTEN, and the router's address in deploy/zenoh/*.json5.
+#
+# Every mission option (--dataset, --corruption, --grid, ...) must be the same in the leader's
+# and the followers' commands.
+
+name: skyseg
+
+x-uav: &uav
+  image: skyseg-edge:0.1.0
+  build:
+    context: ..
+    dockerfile: Dockerfile
+  depends_on:
+    - router
+  volumes:
+    - ./zenoh:/etc/skyseg/zenoh:ro
+    - results:/results
+
+services:
+  router:
+    # The same Zenoh release as the eclipse-zenoh package the nodes use (pyproject.toml).
+    image: eclipse/zenoh:1.10.2
+    init: true
+    command: ["--config", "/etc/skyseg/zenoh/router.json5"]
+    volumes:
+      - ./zenoh:/etc/skyseg/zenoh:ro
+    networks:
+      swarm:
+        ipv4_address: 10.77.0.10
+
+  leader:
+    <<: *uav
+    command: ["leader", "--followers", "3", "--frames", "20", "--out", "/results/mission", "--quiet"]
+    environment:
+      SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
+      SKYSEG_ZENOH_LISTEN: tcp/10.77.0.11:7447
+    networks:
+      swarm:
+        ipv4_address: 10.77.0.11
+
+  follower-1:
+    <<: *uav
+    command: ["follower", "--id", "1", "--report", "/results/mission/follower-1.json"]
+    environment:
+      SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
+      SKYSEG_ZENOH_LISTEN: tcp/10.77.0.21:7447
+    networks:
+      swarm:
+        ipv4_address: 10.77.0.21
+
+  follower-2:
+    <<: *uav
+    command: ["follower", "--id", "2", "--report", "/results/mission/follower-2.json"]
+    environment:
+      SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
+      SKYSEG_ZENOH_LISTEN: tcp/10.77.0.22:7447
+    networks:
+      swarm:
+        ipv4_address: 10.77.0.22
+
+  follower-3:
+    <<: *uav
+    command: ["follower", "--id", "3", "--report", "/results/mission/follower-3.json"]
+    environment:
+      SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
+      SKYSEG_ZENOH_LISTEN: tcp/10.77.0.23:7447
+    networks:
+      swarm:
+        ipv4_address: 10.77.0.23
+
+networks:
+  swarm:
+    driver: bridge
+    ipam:
+      config:
+        - subnet: 10.77.0.0/24
+
+volumes:
+  results:

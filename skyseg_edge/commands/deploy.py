@@ -1,0 +1,88 @@
+"""Deployment tools: the compose swarm in network namespaces, and the container health check.
+
+  skyseg-edge deploy netns up     run deploy/docker-compose.yml's services as processes, one
+                                  network namespace each on one bridge, a Python Zenoh router
+                                  for the eclipse/zenoh service; waits for the first service to
+                                  exit (the leader, when its mission is done), then tears down
+  skyseg-edge deploy netns up -d  start and return; `down` stops
+  skyseg-edge deploy netns down   stop the services, compare kernel and node byte counters,
+                                  delete the namespaces
+  skyseg-edge deploy health       exit 0 if this node's Zenoh listen endpoints accept connections
+
+The namespace runner needs root and iproute2. Example (random-init checkpoints, 3 frames):
+
+  skyseg-edge deploy netns up --run-dir runs/netns --extra-args 'leader=--frames 3' \\
+      --extra-args 'leader=--leader-weights runs/w/leader.pt' \\
+      --extra-args 'follower-*=--follower-weights runs/w/follower.pt'
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "run the compose swarm in network namespaces; container health check"
+
+DEFAULT_COMPOSE = "deploy/docker-compose.yml"
+DEFAULT_RUN_DIR = "runs/deploy-netns"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    actions = parser.add_subparsers(dest="deploy_action", metavar="ACTION", required=True)
+    netns = actions.add_parser("netns", help="the compose swarm in network namespaces (root)")
+    netns_actions = netns.add_subparsers(dest="netns_action", metavar="ACTION", required=True)
+
+    up = netns_actions.add_parser("up", help="build the namespaces and start every service")
+    up.add_argument("-f", "--file", default=DEFAULT_COMPOSE, help="compose file (default: %(default)s)")
+    up.add_argument("--run-dir", default=DEFAULT_RUN_DIR,
+                    help="state, logs/ and volumes/ of this deployment (default: %(default)s)")
+    up.add_argument("-d", "--detach", action="store_true", help="start and return; stop with `down`")
+    up.add_argument("--extra-args", action="append", default=[], metavar="SERVICE=ARGS",
+                    help="append ARGS to the command of SERVICE (a name or a pattern such as follower-*); "
+                         "repeatable")
+    up.add_argument("--shape", action="append", default=[], metavar="SERVICE=RATE",
+                    help="tbf-shape SERVICE's link to RATE (e.g. 24mbit, counting Ethernet framing) in both "
+                         "directions; SERVICE may be a pattern; repeatable")
+    up.add_argument("--exit-code-from", default="leader", metavar="SERVICE",
+                    help="the service whose exit ends the run and gives its exit code (default: %(default)s)")
+
+    down = netns_actions.add_parser("down", help="stop the services and delete the namespaces")
+    down.add_argument("--run-dir", default=DEFAULT_RUN_DIR, help="the deployment's run folder (default: %(default)s)")
+
+    health = actions.add_parser("health", help="check that this node's Zenoh listen endpoints accept connections")
+    health.add_argument("--endpoint", action="append", metavar="ENDPOINT",
+                        help="endpoint to check (repeatable; default: SKYSEG_ZENOH_LISTEN, else the "
+                             "SKYSEG_ZENOH_CONFIG file's listen endpoints)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.deploy_action == "health":
+        return _health(args)
+    from pathlib import Path
+
+    from skyseg_edge.deploy import runner
+    from skyseg_edge.deploy.compose import ComposeError
+
+    try:
+        if args.netns_action == "up":
+            return runner.up(Path(args.file), Path(args.run_dir), extra_args=args.extra_args, shape=args.shape,
+                             detach=args.detach, exit_code_from=args.exit_code_from)
+        return runner.down(Path(args.run_dir))
+    except (ComposeError, runner.DeployError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    except RuntimeError as error:  # a failed ip / tc command, named in the message
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+
+
+def _health(args: argparse.Namespace) -> int:
+    from skyseg_edge.deploy import health
+
+    endpoints = args.endpoint or health.listen_endpoints()
+    problems = health.check(endpoints)
+    for problem in problems:
+        print(f"unhealthy: {problem}", file=sys.stderr)
+    if not problems:
+        print(f"healthy: {', '.join(endpoints) or 'no listen endpoint configured'}")
+    return 1 if problems else 0
