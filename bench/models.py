@@ -1,7 +1,13 @@
-"""CPU latency of our models against transformers' SegFormer, side by side.
+"""Our models: latency and FLOPs at the paper's sizes, and against transformers' SegFormer.
 
-    python -m bench.models [--quick] [--threads 2]
+    python -m bench models [--quick] [--threads 2]      the suite: both parts
+    python -m bench.models [--quick] [--threads 2]      the comparison with transformers only
 
+At the paper's sizes: one `skyseg-edge models` row (`commands.models.describe`: parameters, fp16
+file, BN layout, GFLOPs, median CPU latency of batch-1 passes) for each model and input size of
+the paper's TX2 latency figures, next to that figure and the TX2 device model's prediction.
+
+Against transformers:
 SegFormer-B1 at 600x400, batch 1, random weights shared by both implementations (ours loads the
 `model.safetensors` that transformers' `save_pretrained` writes). The variants run interleaved,
 one pass of each per round, so that load changes on the machine hit all of them alike; each
@@ -11,17 +17,23 @@ figure is the median over the rounds. Variants:
 - `ours`: our SegFormer-B1 without attention maps (fused sdpa);
 - `ours_attn`: our SegFormer-B1 returning the attention maps of every block;
 - `deeplab`: our DeepLabv3+ / MobileNetV2.
-transformers is needed here only; the package itself never imports it.
+transformers is needed here only (the suite skips this part without it); the package itself
+never imports it.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
-import platform
 import statistics
 import tempfile
 import time
+
+from bench.harness import Options, machine_info, machine_line, markdown_table
+
+NAME = "models"
+TITLE = "Models: latency and FLOPs at the paper's sizes"
 
 #: Input of the leader's SegFormer-B1 in the SkySeg paper: 600x400 (WxH).
 SIZE_HW = (400, 600)
@@ -29,6 +41,10 @@ NUM_CLASSES = 23
 ROUNDS = 11
 QUICK_ROUNDS = 3
 SEED = 0
+#: Timed passes per model and size for the paper-size rows (after one warm-up pass).
+RUNS, QUICK_RUNS = 5, 2
+#: Models of the full run without a TX2 figure in the paper (their fp16 sizes are in it).
+EXTRA_MODELS_600X400 = ("segformer-b0", "segformer-b2")
 
 
 def build_models(threads: int) -> dict:
@@ -65,31 +81,10 @@ def build_models(threads: int) -> dict:
     }
 
 
-def cpu_model() -> str:
-    """The CPU's marketing name where Linux tells it, else the architecture."""
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def machine_info(threads: int) -> dict:
-    import torch
+def comparison_machine(threads: int) -> dict:
     import transformers
 
-    return {
-        "platform": platform.platform(),
-        "processor": cpu_model(),
-        "cpu_count": os.cpu_count(),
-        "torch_threads": threads,
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "transformers": transformers.__version__,
-    }
+    return {**machine_info(), "torch_threads": threads, "transformers": transformers.__version__}
 
 
 def run(quick: bool = False, threads: int = 2) -> dict:
@@ -118,11 +113,11 @@ def run(quick: bool = False, threads: int = 2) -> dict:
         "ours_vs_hf": round(median_ms["ours"] / median_ms["hf_sdpa"], 3),
         "ours_attn_vs_hf_eager_attn": round(median_ms["ours_attn"] / median_ms["hf_eager_attn"], 3),
         "attention_maps_overhead": round(median_ms["ours_attn"] / median_ms["ours"] - 1.0, 3),
-        "machine": machine_info(threads),
+        "machine": comparison_machine(threads),
     }
 
 
-def markdown(result: dict) -> str:
+def comparison_markdown(result: dict) -> str:
     latency = result["latency_ms"]
     height, width = result["size_hw"]
     rows = [
@@ -136,7 +131,7 @@ def markdown(result: dict) -> str:
     lines = [
         f"{width}x{height}, batch 1, {machine['torch_threads']} threads, "
         f"median of {result['rounds']} interleaved rounds "
-        f"(torch {machine['torch']}, transformers {machine['transformers']}, {machine['processor']})",
+        f"(torch {machine['torch']}, transformers {machine['transformers']}, {machine['cpu']})",
         "",
         "| model | latency ms |",
         "| --- | ---: |",
@@ -149,12 +144,69 @@ def markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
+def paper_sizes(quick: bool, threads: int) -> list[dict]:
+    """A `skyseg-edge models` row for every model and size of the paper's TX2 latency figures
+    (quick: the 600x400 ones), with the paper's figure and the tx2-maxn model's."""
+    import torch
+
+    from skyseg_edge.commands.models import describe
+    from skyseg_edge.emulation import get_device_profile
+    from skyseg_edge.emulation.device import PAPER_TX2_LATENCIES, SDD_INPUT_HW
+
+    torch.set_num_threads(threads)
+    device = get_device_profile("tx2-maxn")
+    points = [(p.model_name, p.input_hw, p.label, p.latency_ms) for p in PAPER_TX2_LATENCIES
+              if not quick or p.input_hw == SDD_INPUT_HW]
+    if not quick:
+        points += [(name, SDD_INPUT_HW, None, None) for name in EXTRA_MODELS_600X400]
+    rows = []
+    for model_name, size_hw, label, paper_ms in points:
+        row = describe(model_name, size_hw, NUM_CLASSES, QUICK_RUNS if quick else RUNS)
+        rows.append({**row, "size_hw": list(size_hw), "paper_figure": label, "tx2_paper_ms": paper_ms,
+                     "tx2_model_ms": round(device.inference_ms(model_name, size_hw, wall_ms=0.0), 1)})
+    return rows
+
+
+def measure(options: Options) -> dict:
+    """The `models` suite of `python -m bench`."""
+    has_transformers = importlib.util.find_spec("transformers") is not None
+    return {
+        "quick": options.quick,
+        "threads": options.threads,
+        "runs": QUICK_RUNS if options.quick else RUNS,
+        "paper_sizes": paper_sizes(options.quick, options.threads),
+        "transformers": run(quick=options.quick, threads=options.threads) if has_transformers else None,
+    }
+
+
+def markdown(result: dict) -> str:
+    rows = []
+    for row in result["paper_sizes"]:
+        height, width = row["size_hw"]
+        rows.append([row["name"], f"{width}x{height}", f"{row['params']:,}", f"{row['fp16_bytes'] / 1e6:.1f}",
+                     f"{row['gflops']:.2f}", f"{row['latency_ms']:.1f}",
+                     "-" if row["tx2_paper_ms"] is None else f"{row['tx2_paper_ms']:.1f}",
+                     f"{row['tx2_model_ms']:.1f}", row["paper_figure"] or "-"])
+    parts = [
+        f"Batch 1, {result['threads']} torch threads, median of {result['runs']} passes after a warm-up, "
+        f"{NUM_CLASSES} classes; TX2 model: the tx2-maxn device profile.",
+        markdown_table(["model", "input", "params", "fp16 MB", "GFLOPs", "CPU ms", "TX2 paper ms", "TX2 model ms",
+                        "paper figure"], rows, right={2, 3, 4, 5, 6, 7}),
+    ]
+    if result["transformers"] is None:
+        parts.append("transformers is not installed: no comparison with its SegFormer.")
+    else:
+        parts.append(comparison_markdown(result["transformers"]))
+    return "\n\n".join(parts)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.models", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_ROUNDS} rounds instead of {ROUNDS}")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     args = parser.parse_args()
-    print(markdown(run(quick=args.quick, threads=args.threads)))
+    result = run(quick=args.quick, threads=args.threads)
+    print(machine_line(result["machine"]) + "\n\n" + comparison_markdown(result))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Zenoh against a plain TCP socket between two processes on loopback, and our result's transit.
 
-    python -m bench.transport [--quick] [--json PATH]
+    python -m bench.transport [--quick] [--json PATH]      (or: python -m bench transport [--quick])
 
 Payloads: 100 B (a control message), 71,488 B (BN stats of the paper's follower) and 1,440,000 B
 (a 600x400 refinement result). For each transport, an echo server runs in a child process:
@@ -22,10 +22,7 @@ thread, results sent every 20 ms so none waits behind another.
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
-import os
-import platform
 import queue
 import select
 import socket
@@ -37,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.harness import REPO_ROOT, Options, machine_info, machine_line
 from skyseg_edge.protocol import RefinementResult
 from skyseg_edge.transport import (
     Transport,
@@ -48,6 +46,9 @@ from skyseg_edge.transport import (
     stop_on_signals,
 )
 from skyseg_edge.transport import keys
+
+NAME = "transport"
+TITLE = "Transport: Zenoh against a TCP socket"
 
 #: Control message; BN stats of the paper's DeepLabv3+ (17,872 ch x 4 B); 600x400 result (x 6 B).
 PAYLOAD_SIZES = (100, 71_488, 1_440_000)
@@ -72,7 +73,6 @@ OP_HEADER = struct.Struct("<cQ")
 TCP_HEADER = struct.Struct("<IcQ")
 START_TIMEOUT_S = 20.0
 REPLY_TIMEOUT_S = 30.0
-REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 # -- servers (child processes) ---------------------------------------------------------------
@@ -353,25 +353,18 @@ def measure_result_transit(quick: bool) -> dict:
     }
 
 
-def machine_info() -> dict:
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True)
+def measure(options: Options) -> dict:
+    """The `transport` suite of `python -m bench`: Zenoh vs TCP rows and the result's transit."""
     return {
-        "python": platform.python_version(),
-        "eclipse_zenoh": importlib.metadata.version("eclipse-zenoh"),
-        "processor": platform.processor() or platform.machine(),
-        "cpus": len(os.sched_getaffinity(0)),
-        "git_commit": commit.stdout.strip() or None,
+        "quick": options.quick,
+        "transports": measure_transports(options.quick),
+        "result": measure_result_transit(options.quick),
     }
 
 
 def run(quick: bool = False) -> dict:
     """Zenoh vs TCP rows, the result's publish-to-decoded time, and the machine."""
-    return {
-        "quick": quick,
-        "transports": measure_transports(quick),
-        "result": measure_result_transit(quick),
-        "machine": machine_info(),
-    }
+    return {**measure(Options(quick=quick)), "machine": machine_info()}
 
 
 TRANSPORT_LABELS = {
@@ -382,10 +375,8 @@ TRANSPORT_LABELS = {
 
 
 def markdown(result: dict) -> str:
-    machine = result["machine"]
     lines = [
-        f"Loopback, two processes, Python {machine['python']}, eclipse-zenoh {machine['eclipse_zenoh']}, "
-        f"{machine['cpus']} CPUs ({'quick' if result['quick'] else 'full'} run)",
+        f"Loopback, two processes ({'quick' if result['quick'] else 'full'} run)",
         "",
         "| payload B | transport | one-way p50 ms | one-way p95 ms | p50 / TCP | MB/s | MB/s / TCP |",
         "| ---: | --- | ---: | ---: | ---: | ---: | ---: |",
@@ -432,7 +423,7 @@ def main() -> None:
         serve(args.serve)
         return
     result = run(quick=args.quick)
-    print(markdown(result))
+    print(machine_line(result["machine"]) + "\n\n" + markdown(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
 

@@ -221,7 +221,7 @@ def train(config: TrainConfig, *, resume: bool = False, show_progress: bool = Tr
             optimizer.step()
             state.step += 1
             state.train_time_s += time.perf_counter() - started
-            loss_value = float(loss)
+            loss_value = loss.item()
             loss_ema = loss_value if math.isnan(loss_ema) else 0.95 * loss_ema + 0.05 * loss_value
             record = {"step": state.step, "loss": loss_value}
             if state.step % config.val_every == 0 or state.step == config.steps:

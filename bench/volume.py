@@ -1,0 +1,182 @@
+"""Transmission volume: bytes per message type, per link, per follower and per frame.
+
+L-F, L-2F and L-3F at 600x400 (SDD setting) and at 400x300 (FloodNet setting, `--camera
+floodnet`), each a real swarm mission. The data columns of the paper's framework table are
+asserted exactly (the suite fails if any differs), and so are the message counts and that every
+frame sends the same bytes. The header overhead is (payload - data) / data of each message type.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+from bench import missions, plots
+from bench.harness import FigureMismatch, Options, markdown_table
+
+NAME = "volume"
+TITLE = "Transmission volume"
+
+FRAMES, QUICK_FRAMES = 5, 2
+FOLLOWERS = (1, 2, 3)
+CAMERAS = ("sdd", "floodnet")
+#: The paper's framework table, data bytes per follower per frame: (fusion data, BN-stat data).
+PAPER_BYTES_PER_FOLLOWER = {
+    ("sdd", 1): (1_440_000, 0), ("sdd", 2): (1_440_000, 71_488), ("sdd", 3): (1_440_000, 142_976),
+    ("floodnet", 1): (720_000, 0), ("floodnet", 2): (720_000, 71_488), ("floodnet", 3): (720_000, 142_976),
+}
+#: DESIGN section 1: labels int16 + probability float32 per pixel; 17,872 BN channels x (fp16 + fp16).
+RESULT_BYTES_PER_PIXEL = 2 + 4
+BNSTATS_BYTES_PER_PEER = 17_872 * (2 + 2)
+MESSAGE_TYPES = ("patch_request", "result", "bnstats")
+
+
+def expected_bytes_per_follower(camera: str, followers: int) -> tuple[tuple[int, int], str]:
+    """(fusion data, BN-stat data) per follower per frame and where the figure comes from."""
+    if (camera, followers) in PAPER_BYTES_PER_FOLLOWER:
+        return PAPER_BYTES_PER_FOLLOWER[camera, followers], "paper"
+    height, width = missions.CAMERAS[camera]
+    return (height * width * RESULT_BYTES_PER_PIXEL, BNSTATS_BYTES_PER_PEER * (followers - 1)), "formula"
+
+
+def _sent_by(flown: missions.Flown, view: str) -> dict:
+    """Every node's `sent.<view>` tallies, summed (view `by_link` or `by_frame`)."""
+    total: dict = defaultdict(lambda: defaultdict(int))
+    for report in flown.reports.values():
+        for key, value in report["sent"][view].items():
+            tallies = value.values() if view == "by_frame" else [value]
+            for tally in tallies:
+                for field in ("messages", "data_bytes", "payload_bytes"):
+                    total[key][field] += tally[field]
+    return {key: dict(value) for key, value in sorted(total.items())}
+
+
+def figures(flown: missions.Flown) -> dict:
+    """The byte figures of one mission."""
+    mission, summary = flown.mission, flown.summary
+    frames, followers = mission.frames, mission.followers
+    by_type = {}
+    for kind in MESSAGE_TYPES:
+        tally = summary["bytes"][kind]
+        overhead = tally["payload_bytes"] - tally["data_bytes"]
+        by_type[kind] = {
+            **tally,
+            "messages_per_frame": tally["messages"] / frames,
+            "data_bytes_per_message": tally["data_bytes"] // max(tally["messages"], 1),
+            "payload_bytes_per_message": tally["payload_bytes"] // max(tally["messages"], 1),
+            "header_bytes_per_message": overhead // max(tally["messages"], 1),
+            "header_overhead_pct": round(100 * overhead / tally["data_bytes"], 4) if tally["data_bytes"] else None,
+        }
+    per_follower = summary["bytes_per_follower_per_frame"]
+    by_link = {link: {**tally, "data_bytes_per_frame": tally["data_bytes"] / frames,
+                      "payload_bytes_per_frame": tally["payload_bytes"] / frames}
+               for link, tally in _sent_by(flown, "by_link").items()}
+    by_frame = _sent_by(flown, "by_frame")
+    data_per_frame = sorted({tally["data_bytes"] for tally in by_frame.values()})
+    payload_per_frame = sorted({tally["payload_bytes"] for tally in by_frame.values()})
+    return {
+        "mission": mission.to_json(),
+        "command": flown.command,
+        "run_dir": str(flown.out_dir),
+        "by_type": by_type,
+        "per_follower_per_frame": {
+            "result_data_bytes": per_follower["result"],
+            "bnstats_data_bytes": per_follower["bnstats"],
+            "result_payload_bytes": by_type["result"]["payload_bytes_per_message"],
+            "bnstats_payload_bytes": by_type["bnstats"]["payload_bytes_per_message"] * (followers - 1),
+        },
+        "by_link": by_link,
+        "per_frame": {"data_bytes": data_per_frame, "payload_bytes": payload_per_frame},
+    }
+
+
+def checks(camera: str, followers: int, frames: int, measured: dict) -> list[dict]:
+    """The exact figures this mission must show."""
+    (result_bytes, bnstats_bytes), source = expected_bytes_per_follower(camera, followers)
+    per_follower, by_type = measured["per_follower_per_frame"], measured["by_type"]
+    rows = [
+        ("fusion data bytes per follower per frame", source, result_bytes, per_follower["result_data_bytes"]),
+        ("BN-stat data bytes per follower per frame", source, bnstats_bytes, per_follower["bnstats_data_bytes"]),
+        ("results sent", "mission", followers * frames, by_type["result"]["messages"]),
+        ("BN-stat messages sent", "mission", followers * (followers - 1) * frames, by_type["bnstats"]["messages"]),
+        ("patch requests sent", "mission", followers * frames, by_type["patch_request"]["messages"]),
+        ("distinct data-byte totals over frames", "mission", 1, len(measured["per_frame"]["data_bytes"])),
+    ]
+    return [{"setting": f"{missions.mission_name(followers)} {camera}", "figure": figure, "source": source_name,
+             "expected": expected, "measured": value, "ok": expected == value}
+            for figure, source_name, expected, value in rows]
+
+
+def measure(options: Options) -> dict:
+    frames = options.pick("frames", FRAMES, QUICK_FRAMES)
+    followers = options.pick("followers", FOLLOWERS, FOLLOWERS)
+    settings, all_checks = [], []
+    for camera in CAMERAS:
+        for count in followers:
+            mission = missions.Mission(missions.mission_name(count), count, frames, camera=camera)
+            measured = figures(missions.fly(mission, options, NAME))
+            measured["checks"] = checks(camera, count, frames, measured)
+            all_checks += measured["checks"]
+            settings.append(measured)
+    result = {"frames": frames, "settings": settings,
+              "all_checks_ok": all(check["ok"] for check in all_checks)}
+    failed = [check for check in all_checks if not check["ok"]]
+    if failed:
+        listing = "; ".join(f"{c['setting']}: {c['figure']} {c['measured']:,} != {c['expected']:,}" for c in failed)
+        raise FigureMismatch(f"byte figures differ from the expected ones: {listing}", result)
+    return result
+
+
+def _setting(measured: dict) -> str:
+    mission = measured["mission"]
+    height, width = mission["capture_hw"]
+    return f"{mission['name']} {width}x{height}"
+
+
+def markdown(result: dict) -> str:
+    paper_rows, type_rows, frame_rows = [], [], []
+    for measured in result["settings"]:
+        setting, per, by_type = _setting(measured), measured["per_follower_per_frame"], measured["by_type"]
+        expected = {c["figure"]: c for c in measured["checks"]}
+        fusion = expected["fusion data bytes per follower per frame"]
+        bnstats = expected["BN-stat data bytes per follower per frame"]
+        paper_rows.append([setting, f"{per['result_data_bytes']:,}", f"{per['bnstats_data_bytes']:,}",
+                           f"{fusion['expected']:,} / {bnstats['expected']:,} ({fusion['source']})",
+                           "yes" if fusion["ok"] and bnstats["ok"] else "**NO**",
+                           f"{per['result_payload_bytes']:,}", f"{per['bnstats_payload_bytes']:,}"])
+        for kind in MESSAGE_TYPES:
+            tally = by_type[kind]
+            if not tally["messages"]:
+                continue
+            overhead = tally["header_overhead_pct"]
+            type_rows.append([setting, kind, f"{tally['messages_per_frame']:g}", f"{tally['data_bytes_per_message']:,}",
+                              f"{tally['payload_bytes_per_message']:,}", f"{tally['header_bytes_per_message']:,}",
+                              "-" if overhead is None else f"{overhead:.3f}%"])
+        data, payload = measured["per_frame"]["data_bytes"], measured["per_frame"]["payload_bytes"]
+        frame_rows.append([setting, " / ".join(f"{v:,}" for v in data), " / ".join(f"{v:,}" for v in payload)])
+    l3f = next((m for m in result["settings"] if m["mission"]["followers"] == 3 and m["mission"]["camera"] == "sdd"),
+               result["settings"][-1])
+    link_rows = [[link, f"{t['messages'] / result['frames']:g}", f"{t['data_bytes_per_frame']:,.0f}",
+                  f"{t['payload_bytes_per_frame']:,.0f}"] for link, t in l3f["by_link"].items()]
+    checked = sum(len(m["checks"]) for m in result["settings"])
+    return "\n\n".join([
+        f"{result['frames']} frames per mission; data bytes are the arrays, payload bytes the whole Zenoh "
+        f"payload (header included). {checked} exact checks: {'all passed' if result['all_checks_ok'] else 'FAILED'}.",
+        markdown_table(["setting", "fusion data B / follower / frame", "BN-stat data B / follower / frame",
+                        "expected", "match", "result payload B", "BN-stat payload B"], paper_rows,
+                       right={1, 2, 5, 6}),
+        markdown_table(["setting", "message", "per frame", "data B", "payload B", "header B", "header overhead"],
+                       type_rows, right={2, 3, 4, 5, 6}),
+        f"Per link, {_setting(l3f)}, per frame:\n\n"
+        + markdown_table(["link", "messages", "data B", "payload B"], link_rows),
+        markdown_table(["setting", "data B per frame (all links)", "payload B per frame"], frame_rows),
+    ])
+
+
+def draw(result: dict, prefix: Path) -> list[Path]:
+    settings = result["settings"]
+    parts = {kind: [m["by_type"][kind]["payload_bytes"] / result["frames"] / 1e6 for m in settings]
+             for kind in ("result", "bnstats", "patch_request")}
+    return [plots.stacked_bars(prefix.with_name(prefix.name + "-bytes.png"), "payload bytes per frame, all links",
+                               "MB per frame", [_setting(m) for m in settings], parts,
+                               total_format="{:.3f}")]

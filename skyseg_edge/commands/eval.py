@@ -1,0 +1,167 @@
+"""Reproduce the paper's evaluation tables with the in-process pipeline over a stream of test scenes.
+
+For every weather (clean and the corruptions, at one severity) the runs fly the same scenes in
+order; test-time adaptation carries over from frame to frame, as in flight, and every run starts
+each weather from fresh models. Prints six Markdown tables (mIoU %, on the fused map, 1200x800
+in the SDD setting):
+
+  overall     single-UAV SegFormer-B1 and DeepLabv3+ at 1200x800, leader only, SkySeg L-3F, TX2 latency
+  adaptation  test-time adaptation off vs on
+  followers   L-F, L-2F, L-3F with the fusion and BN-stat data each follower sends per frame
+  selectors   attention, random, order, reverse, entropy, oracle (at L-F)
+  fusion      Seg_Rep, Seg_Prob, Hyb_Rep, Hyb_Prob (at L-3F)
+  weights     stage weights (0.1,0.2,0.3,0.4), (0.25 x4), (0.4,0.3,0.2,0.1) (at L-F)
+
+and the claims they should show; writes the JSON document (--json) and a PNG beside it.
+`--quick` is a smoke-sized run. `--token-scores` instead compares the per-token attention scores
+at L-F on the validation split (the choice of the default is never made on the test split).
+
+Examples:
+  skyseg-edge eval
+  skyseg-edge eval --quick --json runs/eval-quick/eval.json
+  skyseg-edge eval --split val --token-scores
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+HELP = "reproduce the paper's evaluation tables (overall, adaptation, followers, selectors, fusion, weights)"
+
+#: Frames per weather of the default run: sized to finish within 15 minutes on 2 cores.
+DEFAULT_FRAMES = 16
+#: `--quick`: a smoke test that finishes within 2 minutes on 2 cores.
+QUICK_FRAMES = 3
+QUICK_WEATHERS = ("clean", "fog")
+ALL_WEATHERS = ("clean", "snow", "fog", "frost")
+DEFAULT_JSON = "runs/eval/eval.json"
+DEFAULT_TOKEN_SCORES_JSON = "runs/eval/token-scores.json"
+#: The weight option of each checkpoint role.
+WEIGHT_OPTIONS = {
+    "leader": "leader_weights",
+    "follower": "follower_weights",
+    "follower-segformer": "follower_segformer_weights",
+}
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _weathers(text: str) -> tuple[str, ...]:
+    names = tuple(part.strip() for part in text.split(",") if part.strip())
+    unknown = [n for n in names if n not in ALL_WEATHERS]
+    if not names or unknown or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(
+            f"expected distinct names from {','.join(ALL_WEATHERS)} separated by commas, got {text!r}")
+    return names
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataset", default="synthetic", help="synthetic[:SEED], sdd:PATH or floodnet:PATH "
+                        "(default: %(default)s)")
+    parser.add_argument("--split", choices=("val", "test"), default=None,
+                        help="data split (default: test; val with --token-scores)")
+    parser.add_argument("--frames", type=_positive, default=None,
+                        help=f"scenes per weather (default: {DEFAULT_FRAMES}; {QUICK_FRAMES} with --quick)")
+    parser.add_argument("--corruptions", type=_weathers, default=None, metavar="LIST",
+                        help=f"weathers to run (default: {','.join(ALL_WEATHERS)}; "
+                             f"{','.join(QUICK_WEATHERS)} with --quick)")
+    parser.add_argument("--severity", type=int, default=5, choices=range(1, 6), metavar="1-5",
+                        help="corruption severity (default: %(default)s, the paper's SDD-C)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of captures and random selection (default: 0)")
+    parser.add_argument("--json", default=None, metavar="OUT",
+                        help=f"JSON document; the figure goes beside it as .png (default: {DEFAULT_JSON})")
+    parser.add_argument("--quick", action="store_true",
+                        help=f"smoke-sized run: {QUICK_FRAMES} frames, {','.join(QUICK_WEATHERS)}")
+    parser.add_argument("--token-scores", action="store_true",
+                        help="compare the per-token attention scores at L-F instead (validation split)")
+    parser.add_argument("--leader-weights", default="", help="leader checkpoint (default: the shipped one)")
+    parser.add_argument("--follower-weights", default="", help="DeepLabv3+ follower checkpoint (default: the shipped one)")
+    parser.add_argument("--follower-segformer-weights", default="",
+                        help="SegFormer-B1 follower checkpoint, also the single-UAV SegFormer-B1 (default: the shipped one)")
+    parser.add_argument("--threads", type=_positive, default=None, help="torch threads (default: torch's, all cores)")
+    parser.add_argument("--scene-cache", default="", help="keep generated scenes in this folder (default: a temporary one)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _weights(args: argparse.Namespace, roles: list[str]) -> dict[str, str]:
+    """The checkpoint of each role: the explicit one, else the shipped default."""
+    from skyseg_edge.training import DEFAULT_WEIGHTS
+
+    paths = {}
+    for role in roles:
+        option = WEIGHT_OPTIONS[role]
+        path = Path(getattr(args, option) or DEFAULT_WEIGHTS[role])
+        if not path.is_file():
+            raise SystemExit(f"error: no {role} checkpoint at {path}; train one with `skyseg-edge train {role}` "
+                             f"or pass --{option.replace('_', '-')}")
+        paths[role] = str(path)
+    return paths
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from skyseg_edge.data import DatasetError
+    from skyseg_edge.evaluation import (
+        TABLES,
+        TOKEN_SCORE_TABLE,
+        EvaluationError,
+        EvaluationSettings,
+        build_tables,
+        claims,
+        evaluate,
+        load_checkpoints,
+        roles_needed,
+        runs_of,
+    )
+    from skyseg_edge.evaluation.figure import table_panel, write_figure
+    from skyseg_edge.evaluation.report import HEADERS, document, markdown
+    from skyseg_edge.evaluation.tables import MEAN, weather_columns
+
+    split = args.split or ("val" if args.token_scores else "test")
+    if args.token_scores and split != "val":
+        raise SystemExit("error: --token-scores chooses a default: run it on the validation split (--split val)")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    tables = (TOKEN_SCORE_TABLE,) if args.token_scores else TABLES
+    settings = EvaluationSettings(
+        dataset=args.dataset,
+        split=split,
+        frames=args.frames or (QUICK_FRAMES if args.quick else DEFAULT_FRAMES),
+        weathers=args.corruptions or (QUICK_WEATHERS if args.quick else ALL_WEATHERS),
+        severity=args.severity,
+        seed=args.seed,
+        scene_cache=args.scene_cache,
+    )
+    weights = _weights(args, roles_needed(runs_of(tables)))
+    try:
+        checkpoints = load_checkpoints(weights, list(weights))
+        evaluation = evaluate(settings, checkpoints, tables, show_progress=not args.quiet)
+    except (EvaluationError, DatasetError) as error:
+        raise SystemExit(f"error: {error}") from None
+    rows = build_tables(tables, evaluation.results, model_names=evaluation.model_names, setup=evaluation.setup,
+                        log=evaluation.log)
+    found = [] if args.token_scores else claims(rows)
+    print(markdown(evaluation, rows, found))
+
+    json_path = Path(args.json or (DEFAULT_TOKEN_SCORES_JSON if args.token_scores else DEFAULT_JSON))
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    doc = document(evaluation, rows, found, weights=weights, threads=torch.get_num_threads(), quick=args.quick)
+    json_path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    columns = weather_columns(settings.weathers) + ([MEAN] if set(settings.weathers) - {"clean"} else [])
+    titles = {table.key: table.title for table in tables}
+    figure_keys = ("token_scores",) if args.token_scores else ("overall", "adaptation")
+    panels = [table_panel(titles[key], rows[key], columns, HEADERS) for key in figure_keys]
+    figure_path = write_figure(json_path.with_suffix(".png"), panels)
+    print(f"wrote {json_path} and {figure_path}")
+    return 0

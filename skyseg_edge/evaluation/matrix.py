@@ -1,0 +1,153 @@
+"""The run matrix: the configurations the tables need and which table row reads which.
+
+A table row names a run and, for swarm runs, a fusion method. Runs are values (frozen
+dataclasses), so two rows that need the same configuration name the same run and it is flown
+once: the paper's stage weights (0.1, 0.2, 0.3, 0.4) at L-F are the attention row of the
+selectors table and the L-F row of the followers table; Hyb_Prob is SkySeg L-3F.
+
+Selectors and stage weights are compared at L-F: on the 2x2 grid three followers refine three of
+the four cells, so at L-3F the choice of cells hardly matters; with one follower the selector
+decides which single cell gets detail.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from skyseg_edge.pipeline import SelectionConfig
+from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, TOKEN_SCORES
+
+#: Checkpoint roles (`training.DEFAULT_WEIGHTS`): the leader, DeepLabv3+ followers, SegFormer-B1 followers.
+LEADER_ROLE = "leader"
+DEEPLAB_ROLE = "follower"
+SEGFORMER_ROLE = "follower-segformer"
+
+#: Fusion methods (`fusion.FUSION_METHODS`); the mission default is probability comparison.
+REPLACEMENT = "replacement"
+PROBABILITY = "probability"
+
+#: The other two stage-weight settings of the paper's table "Impact of Weighting Factors".
+UNIFORM_STAGE_WEIGHTS = (0.25, 0.25, 0.25, 0.25)
+REVERSED_STAGE_WEIGHTS = (0.4, 0.3, 0.2, 0.1)
+
+
+@dataclass(frozen=True)
+class SwarmRun:
+    """A leader with `followers` followers flown over one weather stream (InProcessSwarm's frame step).
+
+    followers: 0 is the leader alone (its coarse map upsampled to the fused grid).
+    follower_role: the followers' checkpoint role.
+    adapt: LN adaptation on the leader and adaptation on the followers (cross-device BN for
+    DeepLabv3+, local LN for SegFormer).
+    """
+
+    followers: int
+    follower_role: str = DEEPLAB_ROLE
+    selection: SelectionConfig = SelectionConfig()
+    adapt: bool = True
+
+
+@dataclass(frozen=True)
+class SingleUavRun:
+    """One high-cost UAV segmenting the whole scene at the fused size with a follower-view
+    checkpoint, without adaptation (the paper's baselines)."""
+
+    role: str
+
+
+Run = SwarmRun | SingleUavRun
+
+
+@dataclass(frozen=True)
+class Row:
+    """One table row: the method's name and where its numbers come from.
+
+    fusion: how the run's refinements are fused; None for runs without refinements (leader
+    only, single UAV).
+    """
+
+    method: str
+    run: Run
+    fusion: str | None = None
+
+    def __post_init__(self) -> None:
+        refines = isinstance(self.run, SwarmRun) and self.run.followers > 0
+        if refines != (self.fusion is not None):
+            raise ValueError(f"row {self.method!r}: a fusion method is needed exactly when followers refine cells")
+
+
+@dataclass(frozen=True)
+class Table:
+    key: str
+    title: str
+    rows: tuple[Row, ...]
+
+
+SKYSEG_L3F = SwarmRun(followers=3)
+LEADER_ONLY = SwarmRun(followers=0)
+SINGLE_UAV_SEGFORMER = SingleUavRun(SEGFORMER_ROLE)
+SINGLE_UAV_DEEPLAB = SingleUavRun(DEEPLAB_ROLE)
+
+
+def l_f(selection: SelectionConfig = SelectionConfig()) -> SwarmRun:
+    """One leader, one follower."""
+    return SwarmRun(followers=1, selection=selection)
+
+
+#: The six tables of the evaluation, in report order.
+TABLES: tuple[Table, ...] = (
+    Table("overall", "Overall performance (SkySeg: L-3F, attention selection, probability fusion, adaptation on)", (
+        Row("SegFormer-B1 (single UAV)", SINGLE_UAV_SEGFORMER),
+        Row("DeepLabv3+ (single UAV)", SINGLE_UAV_DEEPLAB),
+        Row("Leader only", LEADER_ONLY),
+        Row("SkySeg L-3F", SKYSEG_L3F, PROBABILITY),
+    )),
+    Table("adaptation", "Test-time adaptation off vs on", (
+        Row("SkySeg L-3F w/o adaptation", SwarmRun(followers=3, adapt=False), PROBABILITY),
+        Row("SkySeg L-3F w/ adaptation", SKYSEG_L3F, PROBABILITY),
+        Row("Leader only w/o adaptation", SwarmRun(followers=0, adapt=False)),
+        Row("Leader only w/ adaptation", LEADER_ONLY),
+    )),
+    Table("followers", "Number of followers (attention selection, probability fusion, adaptation on)", (
+        Row("L-F", l_f(), PROBABILITY),
+        Row("L-2F", SwarmRun(followers=2), PROBABILITY),
+        Row("L-3F", SKYSEG_L3F, PROBABILITY),
+    )),
+    Table("selectors", "Patch selectors at L-F (one follower: the selector decides which cell gets detail)", (
+        Row("Attention", l_f(), PROBABILITY),
+        Row("Random", l_f(SelectionConfig("random")), PROBABILITY),
+        Row("Order", l_f(SelectionConfig("order")), PROBABILITY),
+        Row("Reverse order", l_f(SelectionConfig("reverse")), PROBABILITY),
+        Row("Entropy", l_f(SelectionConfig("entropy")), PROBABILITY),
+        Row("Oracle", l_f(SelectionConfig("oracle")), PROBABILITY),
+    )),
+    Table("fusion", "Fusion methods at L-3F (Seg: SegFormer-B1 followers, Hyb: DeepLabv3+ followers)", (
+        Row("Seg_Rep", SwarmRun(followers=3, follower_role=SEGFORMER_ROLE), REPLACEMENT),
+        Row("Seg_Prob", SwarmRun(followers=3, follower_role=SEGFORMER_ROLE), PROBABILITY),
+        Row("Hyb_Rep", SKYSEG_L3F, REPLACEMENT),
+        Row("Hyb_Prob", SKYSEG_L3F, PROBABILITY),
+    )),
+    Table("weights", "Stage weights w1..w4 of the attention map at L-F", tuple(
+        Row(f"w = ({', '.join(f'{w:g}' for w in weights)})", l_f(SelectionConfig(stage_weights=weights)), PROBABILITY)
+        for weights in (PAPER_STAGE_WEIGHTS, UNIFORM_STAGE_WEIGHTS, REVERSED_STAGE_WEIGHTS)
+    )),
+)
+
+#: The validation-split comparison behind the default per-token attention score (not one of the six).
+TOKEN_SCORE_TABLE = Table("token_scores", "Per-token attention score at L-F (validation split)", tuple(
+    Row(f"{token_score} (default)" if token_score == DEFAULT_TOKEN_SCORE else token_score,
+        l_f(SelectionConfig(token_score=token_score)), PROBABILITY)
+    for token_score in TOKEN_SCORES
+))
+
+
+def runs_of(tables: tuple[Table, ...]) -> dict[Run, frozenset[str]]:
+    """Every distinct run the tables read, with the fusion methods its rows need (none for
+    runs without refinements)."""
+    fusions: dict[Run, set[str]] = {}
+    for table in tables:
+        for row in table.rows:
+            methods = fusions.setdefault(row.run, set())
+            if row.fusion is not None:
+                methods.add(row.fusion)
+    return {run: frozenset(methods) for run, methods in fusions.items()}

@@ -1,0 +1,138 @@
+"""An evaluation's report: Markdown tables for the terminal, the JSON document, and the git commit.
+
+JSON document:
+
+    {"tables": {"overall": [{"method": ..., "clean": ..., ..., "mean": ..., "tx2_latency_ms": ...}, ...],
+                "adaptation": [...], "followers": [... "fusion_data_bytes", "bnstats_data_bytes"],
+                "selectors": [...], "fusion": [...], "weights": [...]},
+     "titles": {key: title}, "claims": [...], "config": {...}, "git_commit": "..." | null,
+     "elapsed_s": {weather: seconds}}
+
+mIoU values are percent, rounded to 2 decimals (the paper's precision); a value that could not be
+computed (the mean without a corrupted column) is null.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+from skyseg_edge.evaluation.evaluate import Evaluation
+from skyseg_edge.evaluation.tables import MEAN, Claim, weather_columns
+
+#: Decimals of the percentages in the report (the paper's tables use two).
+PERCENT_DECIMALS = 2
+LATENCY_DECIMALS = 1
+
+#: Column headers of the Markdown tables.
+HEADERS = {
+    "clean": "Clean", "snow": "Snow", "fog": "Fog", "frost": "Frost", MEAN: "Mean (corrupted)",
+    "tx2_latency_ms": "TX2 latency (ms)", "fusion_data_bytes": "Fusion data (B)",
+    "bnstats_data_bytes": "BN-stat data (B)",
+}
+BYTE_COLUMNS = ("fusion_data_bytes", "bnstats_data_bytes")
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def git_commit() -> str | None:
+    """The checked-out commit, or None outside a git checkout (a tarball)."""
+    try:
+        completed = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
+                                   timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if completed.returncode != 0:
+        return None
+    return completed.stdout.strip() or None
+
+
+def _rounded(key: str, value):
+    if isinstance(value, str):
+        return value
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if key in BYTE_COLUMNS:
+        return int(round(value)) if float(value).is_integer() else value
+    if key == "tx2_latency_ms":
+        return round(value, 3)
+    return round(value, PERCENT_DECIMALS)
+
+
+def json_tables(tables: dict[str, list[dict]]) -> dict[str, list[dict]]:
+    return {key: [{k: _rounded(k, v) for k, v in row.items()} for row in rows] for key, rows in tables.items()}
+
+
+def json_claims(found: list[Claim]) -> list[dict]:
+    return [{"statement": c.statement, "delta": round(c.delta, PERCENT_DECIMALS), "paper_delta": c.paper_delta,
+             "holds": c.holds} for c in found]
+
+
+def document(evaluation: Evaluation, tables: dict[str, list[dict]], found: list[Claim], *,
+             weights: dict[str, str], threads: int, quick: bool) -> dict:
+    """The JSON document of an evaluation."""
+    return {
+        "tables": json_tables(tables),
+        "titles": {table.key: table.title for table in evaluation.tables},
+        "claims": json_claims(found),
+        "config": {
+            **dataclasses.asdict(evaluation.settings),
+            "quick": quick,
+            "weights": weights,
+            "models": evaluation.model_names,
+            "camera": dataclasses.asdict(evaluation.setup),
+            "threads": threads,
+            "python": platform.python_version(),
+            "cpus": len(os.sched_getaffinity(0)),
+        },
+        "git_commit": git_commit(),
+        "elapsed_s": {w: round(s, 1) for w, s in evaluation.elapsed_s.items()},
+    }
+
+
+def _cell(key: str, value) -> str:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, float) and math.isnan(value):
+        return "-"
+    if key in BYTE_COLUMNS:
+        return f"{value:,.0f}"
+    if key == "tx2_latency_ms":
+        return f"{value:.{LATENCY_DECIMALS}f}"
+    return f"{value:.{PERCENT_DECIMALS}f}"
+
+
+def markdown_table(title: str, rows: list[dict]) -> str:
+    keys = [k for k in rows[0] if k != "method"]
+    header = "| Method | " + " | ".join(HEADERS.get(k, k) for k in keys) + " |"
+    rule = "| --- | " + " | ".join("---:" for _ in keys) + " |"
+    lines = [f"### {title}", "", header, rule]
+    lines += ["| " + " | ".join([row["method"], *(_cell(k, row[k]) for k in keys)]) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def markdown_claims(found: list[Claim]) -> str:
+    lines = ["### Claims", "", "| Claim | Measured (points) | Paper (points) | Holds |", "| --- | ---: | ---: | --- |"]
+    for claim in found:
+        paper = "-" if claim.paper_delta is None else f"{claim.paper_delta:+.2f}"
+        lines.append(f"| {claim.statement} | {claim.delta:+.2f} | {paper} | {'yes' if claim.holds else 'no'} |")
+    return "\n".join(lines)
+
+
+def markdown(evaluation: Evaluation, tables: dict[str, list[dict]], found: list[Claim]) -> str:
+    """Every table (mIoU %, summed confusion over all frames), then the claims."""
+    settings = evaluation.settings
+    columns = ", ".join(weather_columns(evaluation.results))
+    frames = f"{settings.frames} frame{'' if settings.frames == 1 else 's'}"
+    intro = (f"mIoU (%) on the {settings.split} split of {settings.dataset}, {frames} per weather "
+             f"({columns}; severity {settings.severity}), fused {evaluation.setup.fused_hw[1]}x"
+             f"{evaluation.setup.fused_hw[0]} map against the ground truth.")
+    titles = {table.key: table.title for table in evaluation.tables}
+    parts = [intro] + [markdown_table(titles[key], rows) for key, rows in tables.items()]
+    if found:
+        parts.append(markdown_claims(found))
+    return "\n\n".join(parts) + "\n"

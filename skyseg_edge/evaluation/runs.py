@@ -1,0 +1,329 @@
+"""Flying the run matrix over one weather stream, sharing only what is provably identical.
+
+Every run computes what `mission.InProcessSwarm.run_frame` computes for its configuration, with
+the same pipeline functions in the same order (a test checks them frame for frame). What runs
+share, and why it is the same:
+
+- Captures and ground truth: `World`'s captures are deterministic functions of (seed, scene,
+  camera, box), so one `FrameCaptures` per frame serves every run.
+- The leader's forward pass: the leader's computation (capture, LN-adapted SegFormer, coarse map,
+  attention maps) does not depend on the followers or on the selector, and its LN statistics
+  evolve the same way whoever consumes the result. One `LeaderStream` per (adaptation on/off,
+  attention maps computed or not) serves every run with that leader; each run then selects its own
+  cells from the shared forward pass, as `leader_step` does. Runs whose selector is not attention
+  get a leader without attention maps, as in `leader_step`: SegFormer's explicit-softmax attention
+  (needed to return the maps) and the fused kernel it uses otherwise differ in the last bits.
+- Fusion: replacement and probability comparison of one run differ only in the fuse step, so a
+  run fuses its refinements both ways when its rows need both.
+
+Followers are never shared: a follower's adaptation state depends on every capture it saw and on
+its peers, so each run has its own team. Every run starts from fresh models (deep copies of the
+loaded checkpoints).
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from skyseg_edge.adapt import PeerStatsBank
+from skyseg_edge.evaluation.matrix import LEADER_ROLE, Run, SingleUavRun, SwarmRun
+from skyseg_edge.fusion import FusedMap
+from skyseg_edge.metrics import confusion_matrix
+from skyseg_edge.mission import box_over_the_wire, selection_rng
+from skyseg_edge.models import Checkpoint, SegmentationOutput, image_to_tensor
+from skyseg_edge.pipeline import (
+    FollowerModel,
+    FollowerOutput,
+    LeaderModel,
+    LeaderOutput,
+    SelectionConfig,
+    assign_cells,
+    follower_step,
+    fuse,
+    probabilities_and_labels,
+)
+from skyseg_edge.selection import SelectedCell, cell_scores, top_k_cells
+from skyseg_edge.world import World
+
+#: How old peer statistics may be, in frames (InProcessSwarm's default, the swarm's rule).
+MAX_PEER_AGE_FRAMES = 1
+
+
+class FrameCaptures:
+    """What the world shows in one frame, computed once and read by every run.
+
+    Follower captures are taken through the GPS round trip, as in InProcessSwarm, and kept per
+    cell index; the single-UAV view is taken on first use.
+    """
+
+    def __init__(self, world: World, frame_id: int, scene_index: int):
+        self.world = world
+        self.frame_id = frame_id
+        self.scene_index = scene_index
+        self.ground_truth = world.ground_truth(scene_index)
+        self.fused_boxes = world.fused_boxes(scene_index)
+        self.leader_image = world.leader_image(scene_index)
+        self._cells = world.cells(scene_index)
+        self._follower_images: dict[int, np.ndarray] = {}
+        self._single_uav_image: np.ndarray | None = None
+
+    def follower_image(self, cell_index: int) -> np.ndarray:
+        if cell_index not in self._follower_images:
+            box = box_over_the_wire(self._cells[cell_index], self.world, self.scene_index)
+            self._follower_images[cell_index] = self.world.follower_image(self.scene_index, box)
+        return self._follower_images[cell_index]
+
+    @property
+    def single_uav_image(self) -> np.ndarray:
+        if self._single_uav_image is None:
+            self._single_uav_image = self.world.single_uav_image(self.scene_index)
+        return self._single_uav_image
+
+
+@dataclass
+class LeaderForward:
+    """One frame's leader forward pass; coarse maps on the fused grid, as `leader_step` makes them."""
+
+    output: SegmentationOutput
+    coarse_labels: np.ndarray
+    coarse_probabilities: np.ndarray
+    inference_wall_ms: float
+
+    def select(self, selection: SelectionConfig, grid: tuple[int, int], k: int,
+               rng: np.random.Generator, ground_truth: np.ndarray) -> LeaderOutput:
+        """`leader_step`'s selection of k cells on this forward pass."""
+        uses_attention = selection.selector == "attention"
+        if uses_attention and self.output.attentions is None:
+            raise ValueError("the attention selector needs a leader stream that computes attention maps")
+        scores = cell_scores(
+            selection.selector,
+            grid,
+            attentions=[a[0] for a in self.output.attentions] if uses_attention else None,
+            stage_hw=self.output.stage_hw,
+            weights=selection.stage_weights,
+            token_score=selection.token_score,
+            probabilities=(torch.softmax(self.output.logits[0].float(), dim=0).numpy()
+                           if selection.selector == "entropy" else None),
+            coarse_labels=self.coarse_labels,
+            ground_truth=ground_truth,
+            rng=rng,
+        )
+        return LeaderOutput(self.coarse_labels, self.coarse_probabilities, scores, top_k_cells(scores, k))
+
+
+class LeaderStream:
+    """A leader model flown over the weather stream; one forward pass per frame for all its runs."""
+
+    def __init__(self, checkpoint: Checkpoint, *, adapt: bool, attention: bool):
+        self.leader = LeaderModel(copy.deepcopy(checkpoint), adapt=adapt)
+        self.attention = attention
+
+    def forward(self, image: np.ndarray, fused_hw: tuple[int, int]) -> LeaderForward:
+        start = time.perf_counter()
+        with torch.inference_mode():
+            output = self.leader.model(image_to_tensor(image), output_attentions=self.attention)
+        inference_wall_ms = (time.perf_counter() - start) * 1000.0
+        coarse_labels, coarse_probabilities = probabilities_and_labels(output.logits, fused_hw)
+        return LeaderForward(output, coarse_labels, coarse_probabilities, inference_wall_ms)
+
+
+def leader_stream_key(run: SwarmRun) -> tuple[bool, bool]:
+    """(adaptation, attention maps): runs with the same key share a leader stream."""
+    return run.adapt, run.selection.selector == "attention"
+
+
+class FollowerTeam:
+    """The followers 1..n of one run with their memory banks, stepped as InProcessSwarm steps them."""
+
+    def __init__(self, checkpoint: Checkpoint, count: int, *, adapt: bool):
+        self.followers = {i: FollowerModel(copy.deepcopy(checkpoint), adapt=adapt) for i in range(1, count + 1)}
+        self.banks = {i: PeerStatsBank(MAX_PEER_AGE_FRAMES) for i in self.followers}
+
+    def refine(self, frame_id: int, assignment: dict[int, SelectedCell], captures: FrameCaptures,
+               grid: tuple[int, int]) -> dict[int, FollowerOutput]:
+        outputs: dict[int, FollowerOutput] = {}
+        for follower_id, cell in assignment.items():
+            peers = [stats for _, stats in self.banks[follower_id].for_frame(frame_id)]
+            outputs[follower_id] = follower_step(self.followers[follower_id],
+                                                 captures.follower_image(cell.index(grid)), peers=peers)
+        self._share_statistics(frame_id, outputs)
+        return outputs
+
+    def _share_statistics(self, frame_id: int, outputs: dict[int, FollowerOutput]) -> None:
+        """Every participant's statistics of this frame to every other participant's bank."""
+        for sender, output in outputs.items():
+            if output.statistics is None:
+                continue
+            for receiver in outputs:
+                if receiver != sender:
+                    self.banks[receiver].put(sender, frame_id, output.statistics)
+
+
+@dataclass
+class RunResult:
+    """A run's scores over the frames of one weather stream.
+
+    confusions: per fusion method (None for runs without refinements), summed over frames.
+    refinements: follower results received; fusion_data_bytes / bnstats_data_bytes: their data
+    bytes summed (BN statistics counted once per peer they go to).
+    """
+
+    num_classes: int
+    confusions: dict[str | None, np.ndarray] = field(default_factory=dict)
+    frames: int = 0
+    refinements: int = 0
+    fusion_data_bytes: int = 0
+    bnstats_data_bytes: int = 0
+
+    def add(self, fusion: str | None, prediction: np.ndarray, ground_truth: np.ndarray) -> None:
+        matrix = confusion_matrix(prediction, ground_truth, self.num_classes)
+        if fusion in self.confusions:
+            self.confusions[fusion] += matrix
+        else:
+            self.confusions[fusion] = matrix
+
+    def add_refinements(self, outputs: dict[int, FollowerOutput]) -> None:
+        peers = len(outputs) - 1
+        for output in outputs.values():
+            self.refinements += 1
+            self.fusion_data_bytes += output.labels.nbytes + output.probabilities.nbytes
+            if output.statistics is not None:
+                self.bnstats_data_bytes += output.statistics.data_bytes * peers
+
+    def bytes_per_follower_per_frame(self) -> tuple[float, float]:
+        """(fusion data, BN-stat data) bytes per follower per frame; (0, 0) without followers."""
+        if not self.refinements:
+            return 0.0, 0.0
+        return self.fusion_data_bytes / self.refinements, self.bnstats_data_bytes / self.refinements
+
+
+@dataclass
+class SwarmFrame:
+    """One run's frame: the leader's output, the cell each follower got, the followers' outputs
+    and the fused maps by method."""
+
+    leader: LeaderOutput
+    assignment: dict[int, SelectedCell]
+    followers: dict[int, FollowerOutput]
+    fused: dict[str, FusedMap]
+
+
+class SwarmRunner:
+    """One swarm run: its selection on a shared leader stream, its own followers, its fusions."""
+
+    def __init__(self, run: SwarmRun, fusions: frozenset[str], team: FollowerTeam | None, *,
+                 grid: tuple[int, int], seed: int, num_classes: int):
+        self.run = run
+        self.fusions = sorted(fusions)
+        self.team = team
+        self.grid = grid
+        self.seed = seed
+        self.result = RunResult(num_classes)
+
+    def step(self, captures: FrameCaptures, forward: LeaderForward) -> SwarmFrame:
+        frame_id = captures.frame_id
+        k = min(self.run.followers, self.grid[0] * self.grid[1])
+        leader_output = forward.select(self.run.selection, self.grid, k, selection_rng(self.seed, frame_id),
+                                       captures.ground_truth)
+        self.result.frames += 1
+        if self.team is None:
+            self.result.add(None, leader_output.coarse_labels, captures.ground_truth)
+            return SwarmFrame(leader_output, {}, {}, {})
+        assignment = assign_cells(leader_output.cells, list(self.team.followers))
+        outputs = self.team.refine(frame_id, assignment, captures, self.grid)
+        self.result.add_refinements(outputs)
+        refinements = {assignment[i].index(self.grid): (out.labels, out.probabilities) for i, out in outputs.items()}
+        fused = {method: fuse(leader_output, refinements, captures.fused_boxes, method) for method in self.fusions}
+        for method, fused_map in fused.items():
+            self.result.add(method, fused_map.labels, captures.ground_truth)
+        return SwarmFrame(leader_output, assignment, outputs, fused)
+
+
+class SingleUavRunner:
+    """One high-cost UAV: a follower-view checkpoint on the whole scene at the fused size, no adaptation."""
+
+    def __init__(self, checkpoint: Checkpoint, num_classes: int):
+        self.model = FollowerModel(copy.deepcopy(checkpoint), adapt=False)
+        self.result = RunResult(num_classes)
+
+    def step(self, captures: FrameCaptures) -> FollowerOutput:
+        output = follower_step(self.model, captures.single_uav_image)
+        self.result.frames += 1
+        self.result.add(None, output.labels, captures.ground_truth)
+        return output
+
+
+class InferenceLog:
+    """Wall time of every forward pass, by (model name, input (height, width))."""
+
+    def __init__(self) -> None:
+        self.wall_ms: dict[tuple[str, tuple[int, int]], list[float]] = defaultdict(list)
+
+    def record(self, model_name: str, input_hw: tuple[int, int], wall_ms: float) -> None:
+        self.wall_ms[(model_name, tuple(input_hw))].append(wall_ms)
+
+    def mean_ms(self, model_name: str, input_hw: tuple[int, int]) -> float | None:
+        times = self.wall_ms.get((model_name, tuple(input_hw)))
+        return float(np.mean(times)) if times else None
+
+
+class WeatherStream:
+    """Every run of the matrix over one weather's frames, advancing frame by frame from fresh models.
+
+    Frame f shows scene f of the split (a mission with `first_scene` 0).
+
+    checkpoints: loaded once per role; each run deep-copies what it needs, so the loaded ones stay
+    untouched (adaptation swaps norm layers in place).
+    """
+
+    def __init__(self, world: World, checkpoints: dict[str, Checkpoint], runs: dict[Run, frozenset[str]], *,
+                 seed: int, log: InferenceLog | None = None):
+        self.world = world
+        self.log = log if log is not None else InferenceLog()
+        self.checkpoints = checkpoints
+        leader = checkpoints[LEADER_ROLE]
+        num_classes = leader.num_classes
+        grid = world.setup.grid
+        self.streams: dict[tuple[bool, bool], LeaderStream] = {}
+        self.swarm_runners: dict[SwarmRun, SwarmRunner] = {}
+        self.single_runners: dict[SingleUavRun, SingleUavRunner] = {}
+        for run, fusions in runs.items():
+            if isinstance(run, SingleUavRun):
+                self.single_runners[run] = SingleUavRunner(checkpoints[run.role], num_classes)
+                continue
+            key = leader_stream_key(run)
+            if key not in self.streams:
+                self.streams[key] = LeaderStream(leader, adapt=run.adapt, attention=key[1])
+            team = (FollowerTeam(checkpoints[run.follower_role], run.followers, adapt=run.adapt)
+                    if run.followers else None)
+            self.swarm_runners[run] = SwarmRunner(run, fusions, team, grid=grid, seed=seed, num_classes=num_classes)
+
+    def step(self, frame_id: int) -> dict[Run, SwarmFrame | FollowerOutput]:
+        """Fly frame `frame_id` in every run; returns each run's frame."""
+        setup = self.world.setup
+        captures = FrameCaptures(self.world, frame_id, frame_id)
+        frames: dict[Run, SwarmFrame | FollowerOutput] = {}
+        forwards = {key: stream.forward(captures.leader_image, setup.fused_hw) for key, stream in self.streams.items()}
+        leader_name = self.checkpoints[LEADER_ROLE].model_name
+        for forward in forwards.values():
+            self.log.record(leader_name, setup.leader_hw, forward.inference_wall_ms)
+        for run, runner in self.swarm_runners.items():
+            frames[run] = frame = runner.step(captures, forwards[leader_stream_key(run)])
+            follower_name = self.checkpoints[run.follower_role].model_name
+            for output in frame.followers.values():
+                self.log.record(follower_name, setup.follower_hw, output.timings_ms["follower_inference_ms"])
+        for run, runner in self.single_runners.items():
+            frames[run] = output = runner.step(captures)
+            self.log.record(self.checkpoints[run.role].model_name, setup.fused_hw,
+                            output.timings_ms["follower_inference_ms"])
+        return frames
+
+    def results(self) -> dict[Run, RunResult]:
+        return {**{run: r.result for run, r in self.swarm_runners.items()},
+                **{run: r.result for run, r in self.single_runners.items()}}

@@ -1,0 +1,119 @@
+"""The six tables from the runs' scores, and the claims the issue asks the tables to show.
+
+A row holds `method` and one mIoU (percent) per weather column that was run (`clean`, `snow`,
+`fog`, `frost`, in that order) plus `mean`, the mean over the corrupted columns present (NaN
+when none is). mIoU is taken over the confusion matrix summed over all frames of a run. Some
+tables add columns: the overall table the TX2 latency, the followers table the data each
+follower sends per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+from skyseg_edge.data import CameraSetup
+from skyseg_edge.evaluation.latency import method_latency_ms
+from skyseg_edge.evaluation.matrix import Row, Run, Table
+from skyseg_edge.evaluation.runs import InferenceLog, RunResult
+from skyseg_edge.metrics import mean_iou
+from skyseg_edge.world import CLEAN, WEATHERS
+
+MEAN = "mean"
+
+#: The paper's deltas (SDD-C, Tables "Overall Performance" and "Comparison with and without
+#: Cross-Device TTA"), in mIoU points: SkySeg over the best single-UAV baseline on clean data
+#: (50.62 - 44.71) and on the corrupted mean (30.15 - 19.24), and with over without TTA on the
+#: corrupted mean ((30.97 + 38.14 + 21.33) / 3 - (21.92 + 25.25 + 17.51) / 3).
+PAPER_GAIN_OVER_BEST_BASELINE_CLEAN = 5.91
+PAPER_GAIN_OVER_BEST_BASELINE_CORRUPTED = 10.91
+PAPER_TTA_GAIN_CORRUPTED = 8.59
+
+Results = Mapping[str, Mapping[Run, RunResult]]
+"""Per weather, each run's result."""
+
+
+def weather_columns(weathers) -> list[str]:
+    """The weathers run, in the tables' column order."""
+    return [w for w in WEATHERS if w in weathers]
+
+
+def miou_columns(row: Row, results: Results) -> dict[str, float]:
+    """Percent mIoU per weather of `row`, then the corrupted mean."""
+    columns = weather_columns(results)
+    values = {w: 100.0 * mean_iou(results[w][row.run].confusions[row.fusion]) for w in columns}
+    corrupted = [values[w] for w in columns if w != CLEAN]
+    values[MEAN] = sum(corrupted) / len(corrupted) if corrupted else math.nan
+    return values
+
+
+def build_table(table: Table, results: Results, *, model_names: Mapping[str, str], setup: CameraSetup,
+                log: InferenceLog) -> list[dict]:
+    """The rows of one table: method, the mIoU columns, and the table's own columns."""
+    rows = []
+    for row in table.rows:
+        values: dict = {"method": row.method, **miou_columns(row, results)}
+        if table.key == "overall":
+            values["tx2_latency_ms"] = method_latency_ms(row.run, model_names=model_names, setup=setup, log=log)
+        if table.key == "followers":
+            refinements = sum(results[w][row.run].refinements for w in results)
+            fusion_bytes = sum(results[w][row.run].fusion_data_bytes for w in results)
+            bnstats_bytes = sum(results[w][row.run].bnstats_data_bytes for w in results)
+            values["fusion_data_bytes"] = fusion_bytes / refinements
+            values["bnstats_data_bytes"] = bnstats_bytes / refinements
+        rows.append(values)
+    return rows
+
+
+def build_tables(tables: tuple[Table, ...], results: Results, **context) -> dict[str, list[dict]]:
+    """Every table by key, in the given order (context: see `build_table`)."""
+    return {table.key: build_table(table, results, **context) for table in tables}
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A statement the tables should support: `delta` (mIoU points) must be above 0, or at
+    least 0 where `allow_tie`; `paper_delta` is the paper's figure for it, where it has one."""
+
+    statement: str
+    delta: float
+    paper_delta: float | None = None
+    allow_tie: bool = False
+
+    @property
+    def holds(self) -> bool:
+        return self.delta >= 0.0 if self.allow_tie else self.delta > 0.0
+
+
+def _row(rows: list[dict], method: str) -> dict:
+    return next(r for r in rows if r["method"] == method)
+
+
+def claims(tables: Mapping[str, list[dict]]) -> list[Claim]:
+    """The issue's claims on whichever columns were run (a claim needs its column)."""
+    overall = tables["overall"]
+    skyseg, leader_only = _row(overall, "SkySeg L-3F"), _row(overall, "Leader only")
+    baselines = [_row(overall, "SegFormer-B1 (single UAV)"), _row(overall, "DeepLabv3+ (single UAV)")]
+    adaptation, selectors = tables["adaptation"], tables["selectors"]
+    with_tta, without_tta = _row(adaptation, "SkySeg L-3F w/ adaptation"), _row(adaptation, "SkySeg L-3F w/o adaptation")
+    attention, random = _row(selectors, "Attention"), _row(selectors, "Random")
+    found: list[Claim] = []
+    if CLEAN in skyseg:
+        found += [
+            Claim("SkySeg L-3F above leader only (clean)", skyseg[CLEAN] - leader_only[CLEAN]),
+            Claim("SkySeg L-3F above the best single-UAV baseline (clean)",
+                  skyseg[CLEAN] - max(b[CLEAN] for b in baselines), PAPER_GAIN_OVER_BEST_BASELINE_CLEAN),
+            Claim("Attention selection at least as good as random at L-F (clean)",
+                  attention[CLEAN] - random[CLEAN], allow_tie=True),
+        ]
+    if not math.isnan(skyseg[MEAN]):
+        found += [
+            Claim("Adaptation raises SkySeg L-3F's corrupted mean", with_tta[MEAN] - without_tta[MEAN],
+                  PAPER_TTA_GAIN_CORRUPTED),
+            Claim("SkySeg L-3F above the best single-UAV baseline (corrupted mean)",
+                  skyseg[MEAN] - max(b[MEAN] for b in baselines), PAPER_GAIN_OVER_BEST_BASELINE_CORRUPTED),
+            Claim("Attention selection at least as good as random at L-F (corrupted mean)",
+                  attention[MEAN] - random[MEAN], allow_tie=True),
+        ]
+    return found

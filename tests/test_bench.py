@@ -1,0 +1,162 @@
+"""The bench harness: its helpers, and a smoke run of the suites with exact byte figures.
+
+The smoke runs check the files a suite writes and the figures that must be exact (bytes), never
+timings. `python -m bench all --quick` takes about 5 minutes on 2 cores, so CI runs `volume
+--quick` (the paper's byte figures), a tiny `scaling` (2 and 5 followers, the 3x3 grid) and
+`transport --quick`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import pytest
+
+from bench import missions, plots, volume
+from bench.__main__ import follower_counts
+from bench.harness import FigureMismatch, Options, markdown_table
+from swarm_support import random_weights
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _record(paths: dict[str, float], leader: dict[str, float]) -> dict:
+    """A frame record with the given follower path stages and leader stages (wall = device)."""
+    stages = {name: {"wall_ms": ms, "device_ms": ms, "overrun": False} for name, ms in leader.items()}
+    for follower, ms in paths.items():
+        for stage in missions.FOLLOWER_STAGES:
+            stages[f"{stage}/{follower}"] = {"wall_ms": ms / len(missions.FOLLOWER_STAGES), "device_ms": 0.0,
+                                             "overrun": True}
+    return {"frame": 0, "stages": stages}
+
+
+def test_critical_path_parts_add_up_to_e2e_and_take_the_longest_follower():
+    leader = {"leader_capture": 5.0, "leader_inference": 300.0, "upsample": 40.0, "selection": 4.0,
+              "request_send": 1.0, "result_wait": 260.0, "fusion": 6.0, "e2e": 620.0}
+    record = _record({"follower-1": 200.0, "follower-2": 250.0}, leader)
+    path = missions.critical_path(record, "wall_ms")
+    assert path["last_follower"] == "follower-2"
+    assert sum(path[part] for part in missions.PARTS) == pytest.approx(path["e2e"])
+    assert path["waiting"] == pytest.approx(11.0)
+    assert path["other"] == pytest.approx(620.0 - 616.0)
+    assert path["leader_inference"] == pytest.approx(340.0)
+
+
+def test_follower_counts_and_grids():
+    assert follower_counts("1,3,5") == (1, 3, 5)
+    assert follower_counts("1-3,5") == (1, 2, 3, 5)
+    for bad in ("0", "9", "x", "1-"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            follower_counts(bad)
+    assert [missions.grid_for(n) for n in (1, 4, 5, 8)] == [(2, 2), (2, 2), (3, 3), (3, 3)]
+    assert [missions.mission_name(n) for n in (1, 3)] == ["L-F", "L-3F"]
+
+
+def _flown(mission: missions.Mission, bnstats_bytes_per_peer: int) -> missions.Flown:
+    """What a mission would report, with BN stats of the given size."""
+    n, frames = mission.followers, mission.frames
+    height, width = missions.CAMERAS[mission.camera]
+    result_bytes = height * width * 6
+
+    def tally(messages: int, data: int) -> dict:
+        return {"messages": messages, "data_bytes": data, "payload_bytes": data + 300 * messages}
+
+    by_type = {"patch_request": tally(n * frames, 0), "result": tally(n * frames, n * frames * result_bytes),
+               "bnstats": tally(n * (n - 1) * frames, n * (n - 1) * frames * bnstats_bytes_per_peer)}
+    summary = {"bytes": by_type, "bytes_per_follower_per_frame": {
+        "result": result_bytes, "bnstats": (n - 1) * bnstats_bytes_per_peer}}
+    per_frame = {"result": tally(n, n * result_bytes)}
+    report = {"sent": {"by_link": {"leader->follower-1": tally(frames, 0)},
+                       "by_frame": {str(f): per_frame for f in range(frames)}}}
+    return missions.Flown(mission, Path("run"), [], summary, [], {"leader": report}, 1.0)
+
+
+def test_volume_fails_loudly_on_a_wrong_figure(monkeypatch):
+    monkeypatch.setattr(missions, "fly", lambda mission, options, suite: _flown(mission, 71_488))
+    assert volume.measure(Options(quick=True))["all_checks_ok"]
+    monkeypatch.setattr(missions, "fly", lambda mission, options, suite: _flown(mission, 71_000))
+    with pytest.raises(FigureMismatch, match="BN-stat data bytes per follower per frame 71,000 != 71,488"):
+        volume.measure(Options(quick=True))
+    assert volume.expected_bytes_per_follower("floodnet", 3) == ((720_000, 142_976), "paper")
+    assert volume.expected_bytes_per_follower("sdd", 5) == ((1_440_000, 4 * 71_488), "formula")
+
+
+def test_plots_write_pngs(tmp_path):
+    paths = [
+        plots.line_chart(tmp_path / "line.png", "t", "x", "y", {"a": ([1, 2, 3], [1.0, 4.0, 2.0])}),
+        plots.cdf_chart(tmp_path / "cdf.png", "t", "ms", {"a": [3.0, 1.0, 2.0], "b": [5.0, 6.0]}),
+        plots.stacked_bars(tmp_path / "bars.png", "t", "ms", ["p", "q"], {"x": [1.0, 2.0], "y": [3.0, 0.0]}),
+    ]
+    for path in paths:
+        image = cv2.imread(str(path))
+        assert image is not None and image.shape[0] == plots.HEIGHT_PX and image.min() < 255
+
+
+def test_markdown_table():
+    assert markdown_table(["a", "b"], [[1, 2]]) == "| a | b |\n| --- | ---: |\n| 1 | 2 |"
+
+
+# -- smoke runs of the real swarm --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def bench_run(tmp_path_factory):
+    """Runs `python -m bench SUITE ARGS` into a fresh results folder; (its JSON record, the folder)."""
+    leader, follower = random_weights(tmp_path_factory.mktemp("weights"))
+
+    def run(suite: str, *args: str) -> tuple[dict, Path]:
+        out = tmp_path_factory.mktemp(suite)
+        completed = subprocess.run(
+            [sys.executable, "-m", "bench", suite, "--out", str(out), "--leader-weights", str(leader),
+             "--follower-weights", str(follower), *args],
+            cwd=REPO_ROOT, capture_output=True, text=True, timeout=600,
+        )
+        assert completed.returncode == 0, completed.stdout[-3000:] + completed.stderr[-3000:]
+        (path,) = out.glob(f"{suite}-*.json")
+        record = json.loads(path.read_text())
+        for plot in record["plots"]:
+            assert (out / plot).stat().st_size > 0
+        assert record["machine"]["cores"] >= 1 and record["machine"]["eclipse_zenoh"]
+        assert record["error"] is None and record["suite"] == suite
+        return record, out
+
+    return run
+
+
+@pytest.mark.slow
+def test_volume_reproduces_the_papers_byte_figures(bench_run):
+    record, _ = bench_run("volume", "--quick")
+    settings = {(s["mission"]["camera"], s["mission"]["followers"]): s for s in record["result"]["settings"]}
+    assert set(settings) == set(volume.PAPER_BYTES_PER_FOLLOWER)
+    for key, (result_bytes, bnstats_bytes) in volume.PAPER_BYTES_PER_FOLLOWER.items():
+        per_follower = settings[key]["per_follower_per_frame"]
+        assert (per_follower["result_data_bytes"], per_follower["bnstats_data_bytes"]) == (result_bytes, bnstats_bytes)
+        assert all(check["ok"] for check in settings[key]["checks"])
+        assert settings[key]["by_type"]["result"]["header_overhead_pct"] < 0.1
+    assert record["result"]["all_checks_ok"]
+    assert len(record["plots"]) == 1
+
+
+@pytest.mark.slow
+def test_scaling_grows_the_bn_exchange_with_the_followers(bench_run):
+    record, _ = bench_run("scaling", "--quick", "--followers", "2,5", "--frames", "1", "--warmup-frames", "0",
+                          "--link", "ideal")
+    runs = {run["mission"]["followers"]: run for run in record["result"]["runs"]}
+    assert runs[2]["bnstats_data_bytes_per_follower"] == 71_488
+    assert runs[5]["bnstats_data_bytes_per_follower"] == 4 * 71_488 and runs[5]["mission"]["grid"] == [3, 3]
+    assert all(run["result_data_bytes_per_follower"] == 1_440_000 for run in runs.values())
+    assert len(record["plots"]) == 2
+
+
+@pytest.mark.slow
+def test_transport_compares_zenoh_with_tcp(bench_run):
+    record, _ = bench_run("transport", "--quick")
+    rows = record["result"]["transports"]
+    assert [row["payload_bytes"] for row in rows] == [100, 71_488, 1_440_000]
+    assert all({"zenoh", "tcp", "zenoh_over_tcp"} <= set(row) for row in rows)
+    assert record["result"]["result"]["payload_bytes"] > 1_440_000
