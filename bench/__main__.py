@@ -1,6 +1,6 @@
 """python -m bench SUITE [options]: measure the runtime; JSON, Markdown and PNG plots.
 
-Suites: volume, latency, scaling, overhead, transport, models, and `all` (every suite in that
+Suites: volume, latency, scaling, overhead, transport, models, algorithms, and `all` (every suite in that
 order). Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
 PNG plots beside it, its swarm runs under bench/results/runs/TIMESTAMP/, and prints Markdown
 tables. Exit status 1 if a suite failed or a figure that must be exact was not.
@@ -19,10 +19,10 @@ import signal
 import sys
 from pathlib import Path
 
-from bench import latency, models, overhead, scaling, transport, volume
+from bench import algorithms, latency, models, overhead, scaling, transport, volume
 from bench.harness import RESULTS_DIR, BenchError, Options, run_suite
 
-SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models)}
+SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms)}
 
 
 def follower_counts(text: str) -> tuple[int, ...]:

@@ -2,7 +2,9 @@
 
 Selection: from SegFormer-B1's 8 attention maps at 600x400 (12.8 M weights) to the top-3 cells of
 the 2x2 grid. Fusion: three 600x400 refinements pasted into a 1200x800 coarse map, both methods.
-Median of repeated runs, for 1 and 2 torch threads. Run: `python -m bench.algorithms [--quick]`.
+Median of repeated runs, for 1 and 2 torch threads. Run: `python -m bench algorithms [--quick]`
+(the suite, with the JSON record) or `python -m bench.algorithms [--quick] [--json PATH]`.
+Targets: selection under 5 ms, fusion under 10 ms.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ import torch
 from skyseg_edge.fusion import Refinement, fuse_refinements
 from skyseg_edge.models import create, image_to_tensor
 from skyseg_edge.selection import TOKEN_SCORES, cell_scores, top_k_cells
+
+NAME = "algorithms"
+TITLE = "Algorithms: patch selection and fusion on the leader"
 
 LEADER_HW = (400, 600)
 FUSED_HW = (800, 1200)
@@ -76,6 +81,11 @@ def run(quick: bool = False) -> dict:
     finally:
         torch.set_num_threads(previous_threads)
     return results
+
+
+def measure(options) -> dict:
+    """The `algorithms` suite of `python -m bench`."""
+    return run(quick=options.quick)
 
 
 def markdown(results: dict) -> str:

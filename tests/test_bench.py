@@ -160,3 +160,15 @@ def test_transport_compares_zenoh_with_tcp(bench_run):
     assert [row["payload_bytes"] for row in rows] == [100, 71_488, 1_440_000]
     assert all({"zenoh", "tcp", "zenoh_over_tcp"} <= set(row) for row in rows)
     assert record["result"]["result"]["payload_bytes"] > 1_440_000
+
+
+@pytest.mark.slow
+def test_algorithms_times_every_token_score_and_both_fusions(bench_run):
+    from skyseg_edge.selection import TOKEN_SCORES
+
+    record, _ = bench_run("algorithms", "--quick")
+    result = record["result"]
+    assert set(result["threads"]) == {"1", "2"}
+    expected = {f"selection_{score}_ms" for score in TOKEN_SCORES} | {"fusion_replacement_ms", "fusion_probability_ms"}
+    for row in result["threads"].values():
+        assert set(row) == expected and all(value > 0 for value in row.values())

@@ -28,6 +28,8 @@ import argparse
 import json
 from pathlib import Path
 
+from skyseg_edge.commands.models import positive_int
+
 HELP = "reproduce the paper's evaluation tables (overall, adaptation, followers, selectors, fusion, weights)"
 
 #: Frames per weather of the default run: sized to finish within 15 minutes on 2 cores.
@@ -46,16 +48,6 @@ WEIGHT_OPTIONS = {
 }
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
 def _weathers(text: str) -> tuple[str, ...]:
     names = tuple(part.strip() for part in text.split(",") if part.strip())
     unknown = [n for n in names if n not in ALL_WEATHERS]
@@ -70,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: %(default)s)")
     parser.add_argument("--split", choices=("val", "test"), default=None,
                         help="data split (default: test; val with --token-scores)")
-    parser.add_argument("--frames", type=_positive, default=None,
+    parser.add_argument("--frames", type=positive_int, default=None,
                         help=f"scenes per weather (default: {DEFAULT_FRAMES}; {QUICK_FRAMES} with --quick)")
     parser.add_argument("--corruptions", type=_weathers, default=None, metavar="LIST",
                         help=f"weathers to run (default: {','.join(ALL_WEATHERS)}; "
@@ -88,7 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--follower-weights", default="", help="DeepLabv3+ follower checkpoint (default: the shipped one)")
     parser.add_argument("--follower-segformer-weights", default="",
                         help="SegFormer-B1 follower checkpoint, also the single-UAV SegFormer-B1 (default: the shipped one)")
-    parser.add_argument("--threads", type=_positive, default=None, help="torch threads (default: torch's, all cores)")
+    parser.add_argument("--threads", type=positive_int, default=None, help="torch threads (default: torch's, all cores)")
     parser.add_argument("--scene-cache", default="", help="keep generated scenes in this folder (default: a temporary one)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 

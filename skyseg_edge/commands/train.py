@@ -22,7 +22,8 @@ HELP = "train the leader / follower models on synthetic scenes"
 ROLE_DEFAULTS = {
     "leader": {},
     "follower": {"lr": 1e-3},
-    "follower-segformer": {},
+    # Only for the Seg_* fusion variants and the single-UAV SegFormer-B1 baseline: fewer steps.
+    "follower-segformer": {"steps": 2000},
 }
 
 
@@ -39,7 +40,7 @@ def _size(text: str) -> tuple[int, int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("role", choices=["leader", "follower", "follower-segformer", "all"])
-    parser.add_argument("--steps", type=int, help="optimiser steps (default 3000)")
+    parser.add_argument("--steps", type=int, help="optimiser steps (default 3000; follower-segformer 2000)")
     parser.add_argument("--batch-size", type=int, help="crops per step (default 8)")
     parser.add_argument("--crop", type=_size, help="training crop WIDTHxHEIGHT (default 256x256)")
     parser.add_argument("--lr", type=float, help="peak learning rate (default 6e-4; follower 1e-3)")

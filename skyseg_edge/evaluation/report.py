@@ -18,11 +18,10 @@ import dataclasses
 import math
 import os
 import platform
-import subprocess
-from pathlib import Path
 
 from skyseg_edge.evaluation.evaluate import Evaluation
 from skyseg_edge.evaluation.tables import MEAN, Claim, weather_columns
+from skyseg_edge.provenance import git_commit
 
 #: Decimals of the percentages in the report (the paper's tables use two).
 PERCENT_DECIMALS = 2
@@ -35,21 +34,6 @@ HEADERS = {
     "bnstats_data_bytes": "BN-stat data (B)",
 }
 BYTE_COLUMNS = ("fusion_data_bytes", "bnstats_data_bytes")
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
-
-
-def git_commit() -> str | None:
-    """The checked-out commit, or None outside a git checkout (a tarball)."""
-    try:
-        completed = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
-                                   timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if completed.returncode != 0:
-        return None
-    return completed.stdout.strip() or None
-
 
 def _rounded(key: str, value):
     if isinstance(value, str):

@@ -21,7 +21,8 @@ def image_to_tensor(image: np.ndarray) -> Tensor:
             f"expected an RGB image (H, W, 3) or a batch (N, H, W, 3), got shape {image.shape}"
         )
     batch = image[None] if image.ndim == 3 else image
-    pixels = torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2).float()
+    # A read-only array (a memory-mapped view, a decoded message) is copied: torch wants writable memory.
+    pixels = torch.from_numpy(np.require(batch, requirements=("C", "W"))).permute(0, 3, 1, 2).float()
     mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1) * 255.0
     std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1) * 255.0
     return ((pixels - mean) / std).contiguous()

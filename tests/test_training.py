@@ -1,0 +1,142 @@
+"""Training: augmentations, class weights, the schedule, and tiny real training runs (checkpoint,
+source statistics, resume that continues exactly, determinism from the seed)."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from skyseg_edge.data import FLOODNET_CLASSES
+from skyseg_edge.models import load_checkpoint
+from skyseg_edge.training import TrainConfig, train
+from skyseg_edge.training.augment import IGNORE_INDEX, AugmentConfig, augment
+from skyseg_edge.training.trainer import class_weights, learning_rate
+
+#: Geometry only: no colour change, blur or noise, so pixels can be traced through the transform.
+GEOMETRY_ONLY = AugmentConfig(crop_hw=(48, 64), scale_range=(1.0, 1.0), brightness=0.0, contrast=0.0, saturation=0.0,
+                              hue_deg=0.0, blur_probability=0.0, noise_probability=0.0)
+
+
+def _labelled_grey_image(rng: np.random.Generator, hw=(90, 120)) -> tuple[np.ndarray, np.ndarray]:
+    """Labels 0..9 and a grey image whose value is 20 x label: grey survives the HSV round trip."""
+    labels = rng.integers(0, 10, hw).astype(np.uint8)
+    return np.repeat((labels * 20)[..., None], 3, axis=2), labels
+
+
+def test_augment_moves_image_and_labels_together():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        image, labels = _labelled_grey_image(rng)
+        out_image, out_labels = augment(image, labels, GEOMETRY_ONLY, rng)
+        assert out_image.shape == (48, 64, 3) and out_image.dtype == np.uint8
+        assert out_labels.shape == (48, 64)
+        np.testing.assert_array_equal(out_image[..., 0], out_labels * 20)
+
+
+def test_augment_pads_small_views_with_ignore_labels_and_is_seeded():
+    image, labels = _labelled_grey_image(np.random.default_rng(2), hw=(30, 40))
+    config = dataclasses.replace(GEOMETRY_ONLY, crop_hw=(64, 64))
+    out_image, out_labels = augment(image, labels, config, np.random.default_rng(3))
+    assert out_labels.shape == (64, 64)
+    assert (out_labels == IGNORE_INDEX).sum() == 64 * 64 - 30 * 40
+    again = augment(image, labels, AugmentConfig(crop_hw=(64, 64)), np.random.default_rng(4))
+    same = augment(image, labels, AugmentConfig(crop_hw=(64, 64)), np.random.default_rng(4))
+    for a, b in zip(again, same):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_class_weights_favour_rare_classes_within_bounds():
+    labels = np.zeros((4, 50, 50), dtype=np.uint8)
+    labels[:, :, :25] = 1           # half of the pixels
+    labels[:, :5, 25:30] = 2        # 1% of the pixels
+    labels[:, 40:, 40:] = IGNORE_INDEX
+    weights = class_weights(labels, num_classes=4)
+    assert weights[2] > weights[0] and weights[2] > weights[1]
+    assert weights[3] == 1.0        # absent classes keep weight 1
+    assert float(weights.min()) >= 0.5 and float(weights.max()) <= 4.0
+
+
+def test_learning_rate_warms_up_then_decays_to_zero():
+    config = TrainConfig(steps=100, warmup_steps=10, lr=1e-3)
+    assert learning_rate(0, config) == pytest.approx(1e-4)
+    assert learning_rate(9, config) == pytest.approx(1e-3)
+    assert learning_rate(10, config) == pytest.approx(1e-3)
+    assert learning_rate(55, config) == pytest.approx(5e-4)
+    assert learning_rate(100, config) == 0.0
+
+
+def _tiny(tmp_path, role: str, name: str, **changes) -> TrainConfig:
+    """A few steps on one training scene: enough to exercise every part of training."""
+    config = TrainConfig(role=role, steps=4, batch_size=2, crop_hw=(64, 64), warmup_steps=1, train_scenes=1,
+                         val_scenes=1, stats_views=2, val_every=2, checkpoint_every=2, threads=1,
+                         cache_dir=str(tmp_path / "views"), work_dir=str(tmp_path / name),
+                         out=str(tmp_path / f"{name}.pt"))
+    return dataclasses.replace(config, **changes)
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory):
+    """follower: 4 steps straight; the same as 2 steps, then resumed to 4; leader: 4 steps."""
+    tmp_path = tmp_path_factory.mktemp("training")
+    straight = _tiny(tmp_path, "follower", "straight")
+    summary = train(straight, show_progress=False)
+    resumed = _tiny(tmp_path, "follower", "resumed")
+    train(dataclasses.replace(resumed, steps=2), show_progress=False)
+    resumed_summary = train(resumed, resume=True, show_progress=False)
+    leader = _tiny(tmp_path, "leader", "leader")
+    leader_summary = train(leader, show_progress=False)
+    return {"tmp": tmp_path, "straight": (straight, summary), "resumed": (resumed, resumed_summary),
+            "leader": (leader, leader_summary)}
+
+
+def test_training_writes_a_checkpoint_with_metadata_and_bn_source_statistics(tiny_runs):
+    config, summary = tiny_runs["straight"]
+    checkpoint = load_checkpoint(config.out)
+    assert checkpoint.model_name == "deeplabv3plus-mobilenetv2"
+    assert checkpoint.class_names == tuple(FLOODNET_CLASSES)
+    assert checkpoint.training["role"] == "follower" and checkpoint.training["steps"] == 4
+    assert set(summary["val_iou_per_class"]) == set(FLOODNET_CLASSES)
+    assert 0.0 <= summary["val_miou"] <= 100.0
+    bn_names = {name for name, m in checkpoint.model.named_modules() if isinstance(m, torch.nn.BatchNorm2d)}
+    recorded = {key.rsplit(".", 1)[0] for key in checkpoint.norm_stats}
+    assert recorded and recorded <= bn_names  # every BN but the 1x1 image-pooling one (no batch-1 statistics)
+    assert len(bn_names - recorded) <= 1
+    state = torch.load(config.state_path, map_location="cpu", weights_only=False)
+    assert [r["step"] for r in state["history"]] == [1, 2, 3, 4]
+    assert [r["step"] for r in state["history"] if "val_miou" in r] == [2, 4]
+
+
+def test_leader_training_records_layernorm_source_statistics(tiny_runs):
+    config, _ = tiny_runs["leader"]
+    checkpoint = load_checkpoint(config.out)
+    assert checkpoint.model_name == "segformer-b1"
+    ln_names = {name for name, m in checkpoint.model.named_modules() if isinstance(m, torch.nn.LayerNorm)}
+    assert {key.rsplit(".", 1)[0] for key in checkpoint.norm_stats} == ln_names
+    assert all(key.endswith((".mean", ".var")) for key in checkpoint.norm_stats)
+
+
+def test_resumed_training_equals_training_straight_through(tiny_runs):
+    (straight, summary), (resumed, resumed_summary) = tiny_runs["straight"], tiny_runs["resumed"]
+    a = torch.load(straight.state_path, map_location="cpu", weights_only=False)
+    b = torch.load(resumed.state_path, map_location="cpu", weights_only=False)
+    assert [r["loss"] for r in a["history"]] == [r["loss"] for r in b["history"]]
+    for key, value in a["model"].items():
+        torch.testing.assert_close(b["model"][key], value, rtol=0, atol=0, msg=key)
+    assert summary["val_miou"] == resumed_summary["val_miou"]
+
+
+def test_resume_refuses_a_changed_configuration(tiny_runs):
+    config, _ = tiny_runs["straight"]
+    with pytest.raises(ValueError, match="batch_size"):
+        train(dataclasses.replace(config, batch_size=3, steps=6), resume=True, show_progress=False)
+
+
+def test_train_command_refuses_an_unknown_role():
+    completed = subprocess.run([sys.executable, "-m", "skyseg_edge", "train", "pilot"], capture_output=True, text=True)
+    assert completed.returncode == 2
+    assert "invalid choice: 'pilot'" in completed.stderr and "follower-segformer" in completed.stderr
