@@ -104,6 +104,29 @@ def test_three_followers_exchanging_statistics_end_with_the_formula(source_stats
     assert spread_shared < spread_alone
 
 
+def test_while_running_equals_source_statistics_the_layers_are_the_trained_ones(source_stats):
+    trained = follower_model()
+    for module in trained.modules():  # trained statistics unlike the per-image source ones
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-0.5, 0.5)
+            module.running_var.uniform_(0.5, 2.0)
+    adapted = follower_model()
+    adapted.load_state_dict(trained.state_dict())
+    adaptation = adapt_batch_norms(adapted, source_stats)
+    adaptation.set_adapting(False)
+    x = images(1, seed=7)[0]
+    with torch.inference_mode():
+        torch.testing.assert_close(adapted(x).logits, trained(x).logits, rtol=1e-4, atol=1e-4)
+    # A shift of the running statistics moves the normalisation by the same amount.
+    first = adaptation.layers[0]
+    first.running_mean.add_(0.25)
+    first.running_var.mul_(2.0)
+    mean, var = first.normalisation_statistics()
+    torch.testing.assert_close(mean, first.trained_mean + 0.25)
+    ratio = (2.0 * first.source_var + first.eps) / (first.source_var + first.eps)
+    torch.testing.assert_close(var, (first.trained_var + first.eps) * ratio - first.eps)
+
+
 def test_adaptation_moves_statistics_toward_a_shifted_input(source_stats):
     model = follower_model()
     adaptation = adapt_batch_norms(model, source_stats)

@@ -7,7 +7,21 @@ peers (the memory bank), and folds that into its running statistics (RoTTA's rob
     running = (1 - alpha) * running + alpha * mean(local, peer_1, ..., peer_m)
 
 and normalises the input with the updated running statistics. The running statistics start
-from the source statistics recorded on training data.
+from the source statistics recorded on training data (per-image statistics, as the test stream
+measures them).
+
+Normalisation follows the shift of the running statistics from the source ones, applied to the
+layer's trained statistics (as LN adaptation re-standardises from test to source statistics):
+
+    mean_norm = trained_mean + (running_mean - source_mean)
+    var_norm  = (trained_var + eps) * (running_var + eps) / (source_var + eps) - eps
+
+While the running statistics equal the source ones the layer is the trained layer exactly.
+Normalising with the per-image source statistics themselves is not: they differ from the
+trained statistics (batch statistics of augmented training crops) by up to 6x in the variance
+of some depthwise layers, and through 60 layers that took the shipped follower from 82.3% to
+15.2% mIoU on 48 validation views with adaptation frozen (docs/algorithms.md). Without recorded source
+statistics, source = trained and this is RoTTA's rule as written.
 
 Timing: peer statistics of frame t arrive while frame t is computed; they enter the bank and
 are used from frame t + 1 (`PeerStatsBank.for_frame`), so the result path never waits for peers.
@@ -71,6 +85,8 @@ class RobustBatchNorm2d(nn.BatchNorm2d):
         self.adapting = True
         self.register_buffer("source_mean", source_mean.detach().float().clone(), persistent=False)
         self.register_buffer("source_var", source_var.detach().float().clone(), persistent=False)
+        self.register_buffer("trained_mean", batch_norm.running_mean.detach().float().clone(), persistent=False)
+        self.register_buffer("trained_var", batch_norm.running_var.detach().float().clone(), persistent=False)
         self.running_mean.copy_(self.source_mean)
         self.running_var.copy_(self.source_var)
         self.peer_statistics: list[tuple[torch.Tensor, torch.Tensor]] = []
@@ -92,8 +108,16 @@ class RobustBatchNorm2d(nn.BatchNorm2d):
             self.running_var.mul_(1.0 - self.alpha).add_(variances.mean(dim=0), alpha=self.alpha)
         else:
             self.local_mean, self.local_var = self.running_mean.clone(), self.running_var.clone()
-        return F.batch_norm(x, self.running_mean.to(x.dtype), self.running_var.to(x.dtype),
-                            self.weight, self.bias, False, 0.0, self.eps)
+        mean, var = self.normalisation_statistics()
+        return F.batch_norm(x, mean.to(x.dtype), var.to(x.dtype), self.weight, self.bias, False, 0.0, self.eps)
+
+    def normalisation_statistics(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean, var) the input is normalised with: the trained statistics moved as the running
+        statistics moved from the source ones."""
+        mean = self.trained_mean + (self.running_mean - self.source_mean)
+        ratio = (self.running_var + self.eps) / (self.source_var + self.eps)
+        var = ((self.trained_var + self.eps) * ratio - self.eps).clamp_min(0.0)
+        return mean, var
 
 
 class CrossDeviceBnAdaptation:
