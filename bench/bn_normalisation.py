@@ -68,7 +68,8 @@ def main() -> None:
     views = build_views("follower", "val", max(scenes, 24), cache_dir=".cache/views")
     print("| variant | mIoU % |\n| --- | ---: |")
     for variant in VARIANTS:
-        print(f"| {variant} | {stream_miou(variant_model(checkpoint, variant), views, args.views, checkpoint.num_classes):.2f} |")
+        miou = stream_miou(variant_model(checkpoint, variant), views, args.views, checkpoint.num_classes)
+        print(f"| {variant} | {miou:.2f} |")
 
 
 if __name__ == "__main__":

@@ -127,8 +127,8 @@ class SwarmLauncher:
                 records = self._frames_done()
                 if len(records) > bar.count:
                     last = records[-1]
-                    bar.update(len(records) - bar.count, mIoU=last["miou"],
-                               degraded=sum(r["degraded"] for r in records))
+                    bar.update(len(records) - bar.count, alive=f"{len(last['followers_alive'])}/{self.plan.followers}",
+                               mIoU=last["miou"], degraded=sum(r["degraded"] for r in records))
                 elif status.get("state") == "waiting":
                     bar.set(alive=f"{len(status['alive'])}/{status['expected']}")
                 dead = [c.name for c in self.children[:-1] if c.process.poll() is not None]
