@@ -22,17 +22,6 @@ WEATHER_CHOICES = ("clean", "snow", "fog", "frost")
 DEFAULT_SWARM = "skyseg"
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """'WIDTHxHEIGHT' (as the paper writes sizes) -> (height, width)."""
-    try:
-        width, height = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 600x400, got {text!r}") from None
-    if width <= 0 or height <= 0:
-        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
-    return height, width
-
-
 def parse_grid(text: str) -> tuple[int, int]:
     """'ROWSxCOLS' -> (rows, cols)."""
     try:

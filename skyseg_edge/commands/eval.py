@@ -28,7 +28,7 @@ import argparse
 import json
 from pathlib import Path
 
-from skyseg_edge.commands.models import positive_int
+from skyseg_edge.arguments import positive_int
 
 HELP = "reproduce the paper's evaluation tables (overall, adaptation, followers, selectors, fusion, weights)"
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from skyseg_edge.arguments import positive_int, size_type
+
 HELP = "list the segmentation models: size, BN layout, FLOPs, output shape, CPU latency"
 
 DEFAULT_SIZE = "600x400"
@@ -21,26 +23,8 @@ DEFAULT_RUNS = 5
 MIN_SIDE = 32
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """'WIDTHxHEIGHT' (e.g. '600x400') -> (height, width); argparse type."""
-    parts = text.lower().split("x")
-    if len(parts) != 2 or not all(part.strip().isdigit() for part in parts):
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 600x400, got {text!r}")
-    width, height = (int(part) for part in parts)
-    if min(width, height) < MIN_SIDE:
-        raise argparse.ArgumentTypeError(f"both sides of {text!r} must be at least {MIN_SIDE} pixels")
-    return height, width
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
+#: argparse type of --size: 'WIDTHxHEIGHT' -> (height, width).
+parse_size = size_type(MIN_SIDE)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

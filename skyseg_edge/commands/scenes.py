@@ -19,22 +19,15 @@ import json
 import time
 from pathlib import Path
 
+from skyseg_edge.arguments import size_type
+
 HELP = "generate synthetic aerial scenes (images, labels, metadata, preview)"
 
 #: Size of each half of a preview row (width, height).
 PREVIEW_WH = (600, 400)
+#: Smallest scene side the generator accepts (`data.scenes`).
+MIN_SCENE_SIDE = 64
 LEGEND_ROW_PX = 28
-
-
-def _size(text: str) -> tuple[int, int]:
-    """`WIDTHxHEIGHT` -> (height, width)."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 2400x1600, got {text!r}") from None
-    if w < 64 or h < 64:
-        raise argparse.ArgumentTypeError(f"scene size must be at least 64x64, got {text!r}")
-    return h, w
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--start", type=int, default=0, help="first scene within the split (default: 0)")
     parser.add_argument(
-        "--size", type=_size, default=None, metavar="WIDTHxHEIGHT", help="scene size (default: 2400x1600)"
+        "--size", type=size_type(MIN_SCENE_SIDE), default=None, metavar="WIDTHxHEIGHT",
+        help="scene size (default: 2400x1600)"
     )
     parser.add_argument(
         "--image-format", choices=("png", "jpg"), default="png", help="image file format (default: png)"

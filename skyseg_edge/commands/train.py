@@ -16,6 +16,8 @@ import json
 import shlex
 import sys
 
+from skyseg_edge.arguments import size_type
+
 HELP = "train the leader / follower models on synthetic scenes"
 
 #: Per-role defaults that differ from TrainConfig's (learning rate, steps).
@@ -27,22 +29,11 @@ ROLE_DEFAULTS = {
 }
 
 
-def _size(text: str) -> tuple[int, int]:
-    """'WIDTHxHEIGHT' -> (height, width)."""
-    try:
-        width, height = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 256x256, got {text!r}") from None
-    if width <= 0 or height <= 0:
-        raise argparse.ArgumentTypeError(f"sizes must be positive, got {text!r}")
-    return height, width
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("role", choices=["leader", "follower", "follower-segformer", "all"])
     parser.add_argument("--steps", type=int, help="optimiser steps (default 3000; follower-segformer 2000)")
     parser.add_argument("--batch-size", type=int, help="crops per step (default 8)")
-    parser.add_argument("--crop", type=_size, help="training crop WIDTHxHEIGHT (default 256x256)")
+    parser.add_argument("--crop", type=size_type(), help="training crop WIDTHxHEIGHT (default 256x256)")
     parser.add_argument("--lr", type=float, help="peak learning rate (default 6e-4; follower 1e-3)")
     parser.add_argument("--seed", type=int, help="random seed (default 0)")
     parser.add_argument("--train-scenes", type=int, help="training scenes to render (default 600)")

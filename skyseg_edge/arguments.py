@@ -1,0 +1,33 @@
+"""argparse types shared by the commands. Torch-free, so that `--help` stays fast."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Callable
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def size_type(min_side: int = 1) -> Callable[[str], tuple[int, int]]:
+    """argparse type: 'WIDTHxHEIGHT' (as the paper writes sizes, e.g. '600x400') -> (height, width),
+    both sides at least `min_side` pixels."""
+
+    def parse(text: str) -> tuple[int, int]:
+        parts = text.lower().split("x")
+        if len(parts) != 2 or not all(part.strip().isdigit() for part in parts):
+            raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 600x400, got {text!r}")
+        width, height = (int(part) for part in parts)
+        if min(width, height) < min_side:
+            raise argparse.ArgumentTypeError(f"size {text!r} must be at least {min_side}x{min_side}")
+        return height, width
+
+    return parse
