@@ -20,8 +20,8 @@ While the running statistics equal the source ones the layer is the trained laye
 Normalising with the per-image source statistics themselves is not: they differ from the
 trained statistics (batch statistics of augmented training crops) by up to 6x in the variance
 of some depthwise layers, and through 60 layers that took the shipped follower from 82.3% to
-15.2% mIoU on 48 validation views with adaptation frozen (docs/algorithms.md). Without recorded source
-statistics, source = trained and this is RoTTA's rule as written.
+15.2% mIoU on 48 validation views with adaptation frozen (docs/algorithms.md). Without
+recorded source statistics, source = trained and this is RoTTA's rule as written.
 
 Timing: peer statistics of frame t arrive while frame t is computed; they enter the bank and
 are used from frame t + 1 (`PeerStatsBank.for_frame`), so the result path never waits for peers.
