@@ -68,13 +68,18 @@ def mission_name(followers: int) -> str:
 
 @dataclass(frozen=True)
 class Mission:
-    name: str
+    """One swarm run: `frames` flown, the first `warmup_frames` left out of latencies."""
+
     followers: int
     frames: int
     warmup_frames: int = 0
     camera: str = "sdd"
     device: str = "tx2-maxn"
     link: str = "ideal"
+
+    @property
+    def name(self) -> str:
+        return mission_name(self.followers)
 
     @property
     def grid(self) -> tuple[int, int]:

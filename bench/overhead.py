@@ -64,8 +64,7 @@ def measure(options: Options) -> dict:
     warmup = options.pick("warmup_frames", WARMUP_FRAMES, WARMUP_FRAMES)
     runs = []
     for followers in options.pick("followers", FOLLOWERS, FOLLOWERS):
-        mission = missions.Mission(missions.mission_name(followers), followers, frames + warmup, warmup,
-                                   device="host", link="ideal")
+        mission = missions.Mission(followers, frames + warmup, warmup, device="host", link="ideal")
         runs.append(figures(missions.fly(mission, options, NAME)))
     return {"frames": frames, "warmup_frames": warmup, "target_pct": OVERHEAD_TARGET_PCT, "runs": runs,
             "result_transit": transport.measure_result_transit(options.quick)}

@@ -54,7 +54,7 @@ def measure(options: Options) -> dict:
     runs = []
     for link in options.pick("links", LINKS, LINKS):
         for followers in options.pick("followers", FOLLOWERS, QUICK_FOLLOWERS):
-            mission = missions.Mission(missions.mission_name(followers), followers, frames + warmup, warmup, link=link)
+            mission = missions.Mission(followers, frames + warmup, warmup, link=link)
             runs.append(figures(missions.fly(mission, options, NAME)))
     return {"frames": frames, "warmup_frames": warmup, "runs": runs}
 

@@ -113,7 +113,7 @@ def measure(options: Options) -> dict:
     settings, all_checks = [], []
     for camera in CAMERAS:
         for count in followers:
-            mission = missions.Mission(missions.mission_name(count), count, frames, camera=camera)
+            mission = missions.Mission(count, frames, camera=camera)
             measured = figures(missions.fly(mission, options, NAME))
             measured["checks"] = checks(camera, count, frames, measured)
             all_checks += measured["checks"]
