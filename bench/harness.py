@@ -13,7 +13,6 @@ machine, the git commit, the options, the figures and the names of the plots bes
 from __future__ import annotations
 
 import importlib.metadata
-import json
 import os
 import platform
 import sys
@@ -22,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import ModuleType
 
+from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.provenance import git_commit
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -125,9 +125,7 @@ def markdown_table(header: list[str], rows: list[list], right: set[int] | None =
 def write_json(path: Path, value: dict) -> None:
     """Write through a temporary name, so a reader never sees half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(value, indent=2) + "\n")
-    partial.replace(path)
+    write_json_atomic(path, value, indent=2)
 
 
 def run_suite(suite: ModuleType, options: Options) -> tuple[dict, str]:

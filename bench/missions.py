@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.harness import REPO_ROOT, BenchError, Options
+from skyseg_edge.nodes import stages
 
 #: Capture settings (`--camera`): the paper's SDD (600x400 captures) and FloodNet (400x300).
 CAMERAS = {"sdd": (400, 600), "floodnet": (300, 400)}
@@ -47,10 +48,6 @@ GRID_FOR_FOLLOWERS = ((4, (2, 2)), (9, (3, 3)))
 PARTS = ("capture", "leader_inference", "selection", "request", "follower_inference", "result_transit",
          "waiting", "fusion", "other")
 MODEL_PARTS = ("leader_inference", "follower_inference")
-LEADER_STAGES = ("leader_capture", "leader_inference", "upsample", "selection", "request_send", "result_wait",
-                 "fusion")
-FOLLOWER_STAGES = ("request_transit", "follower_capture", "follower_inference", "follower_postprocess",
-                   "result_transit")
 
 
 def grid_for(followers: int) -> tuple[int, int]:
@@ -196,24 +193,24 @@ def critical_path(record: dict, clock: str) -> dict[str, float]:
     followers = sorted({name.split("/")[1] for name in stage if "/" in name})
     if not followers:
         raise BenchError(f"frame {record['frame']} has no follower stages")
-    path = {f: sum(stage[f"{s}/{f}"] for s in FOLLOWER_STAGES) for f in followers}
+    path = {f: sum(stage[f"{s}/{f}"] for s in stages.FOLLOWER_PATH) for f in followers}
     last = max(followers, key=path.get)
 
     def of(name: str) -> float:
         return stage[f"{name}/{last}"]
 
     parts = {
-        "capture": stage["leader_capture"] + of("follower_capture"),
-        "leader_inference": stage["leader_inference"] + stage["upsample"],
-        "selection": stage["selection"],
-        "request": of("request_transit"),
-        "follower_inference": of("follower_inference") + of("follower_postprocess"),
-        "result_transit": of("result_transit"),
-        "waiting": stage["request_send"] + stage["result_wait"] - path[last],
-        "fusion": stage["fusion"],
-        "other": stage["e2e"] - sum(stage[name] for name in LEADER_STAGES),
+        "capture": stage[stages.LEADER_CAPTURE] + of(stages.FOLLOWER_CAPTURE),
+        "leader_inference": stage[stages.LEADER_INFERENCE] + stage[stages.UPSAMPLE],
+        "selection": stage[stages.SELECTION],
+        "request": of(stages.REQUEST_TRANSIT),
+        "follower_inference": of(stages.FOLLOWER_INFERENCE) + of(stages.FOLLOWER_POSTPROCESS),
+        "result_transit": of(stages.RESULT_TRANSIT),
+        "waiting": stage[stages.REQUEST_SEND] + stage[stages.RESULT_WAIT] - path[last],
+        "fusion": stage[stages.FUSION],
+        "other": stage[stages.E2E] - sum(stage[name] for name in stages.LEADER_STAGES),
     }
-    return {**parts, "e2e": stage["e2e"], "last_follower": last}
+    return {**parts, "e2e": stage[stages.E2E], "last_follower": last}
 
 
 def path_statistics(records: list[dict], clock: str) -> dict[str, dict[str, float]]:
@@ -235,12 +232,12 @@ def predicted_e2e_ms(flown: Flown, *, bnstats: bool = True) -> float | None:
         return None
     sizes = {kind: tally["payload_bytes"] // max(tally["messages"], 1)
              for kind, tally in flown.summary["bytes"].items()}
-    stages = stage_statistics(flown.measured_records)
+    statistics = stage_statistics(flown.measured_records)
     capture_hw = CAMERAS[mission.camera]
     prediction = predict_frame(
         device, LinkModel(parse_link_profile(mission.link)), [f"follower-{i}" for i in range(1, mission.followers + 1)],
         request_bytes=sizes["patch_request"], result_bytes=sizes["result"],
         bnstats_bytes_per_peer=sizes["bnstats"] if bnstats else 0, leader_hw=capture_hw, follower_hw=capture_hw,
-        selection_ms=stages["selection"]["device_p50"], fusion_ms=stages["fusion"]["device_p50"],
+        selection_ms=statistics[stages.SELECTION]["device_p50"], fusion_ms=statistics[stages.FUSION]["device_p50"],
     )
     return round(prediction.latency_ms, 1)

@@ -36,13 +36,13 @@ import numpy as np
 
 from bench.harness import REPO_ROOT, Options, machine_info, machine_line
 from skyseg_edge.protocol import RefinementResult
+import zenoh
+
 from skyseg_edge.transport import (
     Transport,
     ZenohSettings,
-    declare_publisher,
     free_loopback_ports,
     loopback_endpoint,
-    open_session,
     stop_on_signals,
 )
 from skyseg_edge.transport import keys
@@ -75,6 +75,16 @@ START_TIMEOUT_S = 20.0
 REPLY_TIMEOUT_S = 30.0
 
 
+def raw_session(settings: ZenohSettings) -> zenoh.Session:
+    """A bare Zenoh session under the project's configuration: what this suite measures."""
+    return zenoh.open(settings.to_zenoh_config())
+
+
+def raw_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher as the transport declares one for large payloads (blocking, never dropped)."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 # -- servers (child processes) ---------------------------------------------------------------
 
 
@@ -86,9 +96,9 @@ def serve_zenoh(listen_port: int, connect_port: int, shared_memory: bool) -> Non
         allow_shared_memory=shared_memory,
     )
     with stop_on_signals() as stop:
-        session = open_session(settings)
+        session = raw_session(settings)
         try:
-            pong = declare_publisher(session, PONG_KEY, large=True)
+            pong = raw_publisher(session, PONG_KEY)
 
             def on_ping(sample) -> None:
                 # Echoing from the callback keeps the server minimal; a round trip has one
@@ -196,8 +206,8 @@ class Child:
 class ZenohClient:
     def __init__(self, listen_port: int, shared_memory: bool) -> None:
         settings = ZenohSettings(listen=[loopback_endpoint(listen_port)], allow_shared_memory=shared_memory)
-        self.session = open_session(settings)
-        self.ping = declare_publisher(self.session, PING_KEY, large=True)
+        self.session = raw_session(settings)
+        self.ping = raw_publisher(self.session, PING_KEY)
         self.pong = self.session.declare_subscriber(PONG_KEY)
 
     def wait_matched(self) -> None:
@@ -333,18 +343,18 @@ def measure_result_transit(quick: bool) -> dict:
         try:
             for _ in range(count):
                 received = inbox.get(timeout=REPLY_TIMEOUT_S)
-                envelope = leader.decode(received, num_classes=23)
-                if envelope is None:
+                delivery = leader.decode(received, num_classes=23)
+                if delivery is None:
                     raise RuntimeError(f"a result failed to decode: {leader.counters.snapshot()['malformed']}")
                 decoded_ns = time.time_ns()
-                transit_ns.append(decoded_ns - envelope.sent_wall_ns)
+                transit_ns.append(decoded_ns - delivery.envelope.sent_wall_ns)
                 decode_ns.append(decoded_ns - received.received_wall_ns)
         finally:
             follower.close()
     publish_to_decoded = _percentiles_ms(transit_ns)
     return {
         "hw": list(RESULT_HW),
-        "payload_bytes": envelope.payload_bytes,
+        "payload_bytes": delivery.envelope.payload_bytes,
         "count": count,
         "publish_to_decoded": publish_to_decoded,
         "received_to_decoded": _percentiles_ms(decode_ns),

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from bench import missions, plots
 from bench.harness import FigureMismatch, Options, markdown_table
+from skyseg_edge.protocol import MESSAGE_TYPES, PAPER_BNSTATS_BYTES, RESULT_BYTES_PER_PIXEL
 
 NAME = "volume"
 TITLE = "Transmission volume"
@@ -25,10 +26,6 @@ PAPER_BYTES_PER_FOLLOWER = {
     ("sdd", 1): (1_440_000, 0), ("sdd", 2): (1_440_000, 71_488), ("sdd", 3): (1_440_000, 142_976),
     ("floodnet", 1): (720_000, 0), ("floodnet", 2): (720_000, 71_488), ("floodnet", 3): (720_000, 142_976),
 }
-#: DESIGN section 1: labels int16 + probability float32 per pixel; 17,872 BN channels x (fp16 + fp16).
-RESULT_BYTES_PER_PIXEL = 2 + 4
-BNSTATS_BYTES_PER_PEER = 17_872 * (2 + 2)
-MESSAGE_TYPES = ("patch_request", "result", "bnstats")
 
 
 def expected_bytes_per_follower(camera: str, followers: int) -> tuple[tuple[int, int], str]:
@@ -36,7 +33,7 @@ def expected_bytes_per_follower(camera: str, followers: int) -> tuple[tuple[int,
     if (camera, followers) in PAPER_BYTES_PER_FOLLOWER:
         return PAPER_BYTES_PER_FOLLOWER[camera, followers], "paper"
     height, width = missions.CAMERAS[camera]
-    return (height * width * RESULT_BYTES_PER_PIXEL, BNSTATS_BYTES_PER_PEER * (followers - 1)), "formula"
+    return (height * width * RESULT_BYTES_PER_PIXEL, PAPER_BNSTATS_BYTES * (followers - 1)), "formula"
 
 
 def _sent_by(flown: missions.Flown, view: str) -> dict:

@@ -12,13 +12,10 @@ import argparse
 import dataclasses
 from dataclasses import dataclass
 
+from skyseg_edge.data import PAPER_CAMERAS, WEATHERS
+from skyseg_edge.fusion import FUSION_METHODS
 from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, SELECTORS, TOKEN_SCORES
 
-FUSION_CHOICES = ("replacement", "probability")
-#: Camera settings of the paper: SDD (600x400 captures, 1200x800 fused) and FloodNet (400x300,
-#: 800x600); empty = the data set's own.
-CAMERA_CHOICES = ("sdd", "floodnet")
-WEATHER_CHOICES = ("clean", "snow", "fog", "frost")
 DEFAULT_SWARM = "skyseg"
 
 
@@ -93,13 +90,13 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                        help="synthetic[:SEED], sdd:PATH or floodnet:PATH (default: %(default)s)")
     group.add_argument("--split", default=d.split, choices=["train", "val", "test"], help="data split (default: %(default)s)")
     group.add_argument("--first-scene", type=int, default=d.first_scene, help="scene index of frame 0 (default: %(default)s)")
-    group.add_argument("--corruption", default=d.corruption, choices=WEATHER_CHOICES,
+    group.add_argument("--corruption", default=d.corruption, choices=WEATHERS,
                        help="weather shift applied to every capture (default: %(default)s)")
     group.add_argument("--severity", type=int, default=d.severity, choices=range(1, 6), metavar="1-5",
                        help="corruption severity (default: %(default)s)")
     group.add_argument("--seed", type=int, default=d.seed, help="seed of captures and random selection (default: %(default)s)")
     group.add_argument("--grid", type=parse_grid, default=d.grid, help="selection grid ROWSxCOLS (default: 2x2)")
-    group.add_argument("--camera", default=d.camera, choices=CAMERA_CHOICES,
+    group.add_argument("--camera", default=d.camera, choices=tuple(PAPER_CAMERAS),
                        help="capture sizes: sdd (600x400, fused 1200x800) or floodnet (400x300, fused 800x600) "
                             "(default: the data set's own)")
     group.add_argument("--low-cost", action="store_true", default=d.low_cost,
@@ -110,7 +107,7 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                        help="per-token attention score (default: %(default)s)")
     group.add_argument("--stage-weights", type=parse_weights, default=d.stage_weights,
                        help="w1,w2,w3,w4 of the stage weighted sum (default: 0.1,0.2,0.3,0.4)")
-    group.add_argument("--fusion", default=d.fusion, choices=FUSION_CHOICES, help="fusion method (default: %(default)s)")
+    group.add_argument("--fusion", default=d.fusion, choices=FUSION_METHODS, help="fusion method (default: %(default)s)")
     group.add_argument("--adapt", dest="adapt", action="store_true", default=d.adapt,
                        help="LN adaptation on the leader, cross-device BN adaptation on followers (default)")
     group.add_argument("--no-adapt", dest="adapt", action="store_false", help="no test-time adaptation")

@@ -12,13 +12,11 @@ A box whose refinement is missing (follower absent, deadline passed) keeps the c
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import cv2
 import numpy as np
-
-FUSION_METHODS = ("replacement", "probability")
 
 #: `FusedMap.source` value of pixels that kept the coarse result.
 COARSE_SOURCE = -1
@@ -62,6 +60,31 @@ def _fit_to_box(refinement: Refinement) -> tuple[np.ndarray, np.ndarray]:
     return labels, probabilities
 
 
+def _paste_replacing(region: tuple[slice, slice], key: int, fused: FusedMap,
+                     labels: np.ndarray, probabilities: np.ndarray) -> None:
+    """`replacement`: inside the box the follower's labels replace the coarse ones."""
+    fused.labels[region] = labels
+    fused.probabilities[region] = probabilities
+    fused.source[region] = key
+
+
+def _paste_more_probable(region: tuple[slice, slice], key: int, fused: FusedMap,
+                         labels: np.ndarray, probabilities: np.ndarray) -> None:
+    """`probability`: per pixel the more probable label wins; a tie keeps what is there."""
+    wins = probabilities > fused.probabilities[region]
+    np.copyto(fused.labels[region], labels, where=wins)
+    np.copyto(fused.probabilities[region], probabilities, where=wins)
+    np.copyto(fused.source[region], np.int16(key), where=wins)
+
+
+#: The fusion methods by name (module docstring): how one fitted refinement enters the map.
+FUSION_REGISTRY: dict[str, Callable[[tuple[slice, slice], int, FusedMap, np.ndarray, np.ndarray], None]] = {
+    "replacement": _paste_replacing,
+    "probability": _paste_more_probable,
+}
+FUSION_METHODS = tuple(FUSION_REGISTRY)
+
+
 def fuse_refinements(
     coarse_labels: np.ndarray,
     coarse_probabilities: np.ndarray,
@@ -72,27 +95,19 @@ def fuse_refinements(
 
     coarse_labels: (H, W) integers; coarse_probabilities: (H, W) float32, both on the fused grid.
     """
-    if method not in FUSION_METHODS:
+    if method not in FUSION_REGISTRY:
         raise ValueError(f"unknown fusion method {method!r}; valid: {', '.join(FUSION_METHODS)}")
+    paste = FUSION_REGISTRY[method]
     if coarse_labels.shape != coarse_probabilities.shape:
         raise ValueError(f"coarse labels {coarse_labels.shape} and probabilities {coarse_probabilities.shape} differ")
     height, width = coarse_labels.shape
-    labels = coarse_labels.astype(np.int16, copy=True)
-    probabilities = coarse_probabilities.astype(np.float32, copy=True)
-    source = np.full((height, width), COARSE_SOURCE, dtype=np.int16)
+    fused = FusedMap(labels=coarse_labels.astype(np.int16, copy=True),
+                     probabilities=coarse_probabilities.astype(np.float32, copy=True),
+                     source=np.full((height, width), COARSE_SOURCE, dtype=np.int16))
     for key, refinement in refinements.items():
         x0, y0, x1, y1 = refinement.box
         if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
             raise ValueError(f"refinement box {refinement.box} lies outside the {width}x{height} fused map")
         refined_labels, refined_probabilities = _fit_to_box(refinement)
-        region = (slice(y0, y1), slice(x0, x1))
-        if method == "replacement":
-            labels[region] = refined_labels
-            probabilities[region] = refined_probabilities
-            source[region] = key
-            continue
-        wins = refined_probabilities > probabilities[region]
-        np.copyto(labels[region], refined_labels, where=wins)
-        np.copyto(probabilities[region], refined_probabilities, where=wins)
-        np.copyto(source[region], np.int16(key), where=wins)
-    return FusedMap(labels=labels, probabilities=probabilities, source=source)
+        paste((slice(y0, y1), slice(x0, x1)), key, fused, refined_labels, refined_probabilities)
+    return fused

@@ -1,18 +1,29 @@
-"""The one in-process frame step, used unchanged by the swarm nodes and by the evaluator.
+"""The one frame step: the only code that knows the order of a frame.
 
-    leader_step   : leader capture -> coarse result on the fused grid, attention, selected cells
-    follower_step : capture of one cell -> refinement (labels + probabilities) + BN stats to share
-    fuse          : coarse result + refinements -> the fused high-resolution map
+    leader_forward  : leader capture -> coarse result on the fused grid (+ attention maps)
+    select_cells    : a forward pass -> scores of the grid cells and the top-k cells
+    leader_step     : the two together, as the leader node runs them
+    assign_cells    : the selected cells, best first, to the live followers in ascending id order
+    follower_step   : capture of one cell -> refinement (labels + probabilities) + BN stats to share
+    FollowerTeam    : followers in one process, each stepped with its peers' statistics of earlier
+                      frames, then sharing its own (the rule below)
+    fuse_frame      : coarse result + the followers' refinements -> the fused high-resolution map
 
-Who refines what: the selected cells, best first, go to the live followers in ascending id
-order (`assign_cells`). The nodes and the evaluator both call it, so both compute the same thing.
+The leader and follower nodes run these steps across processes; the evaluator runs them for
+many configurations at once, sharing a leader forward pass between runs (`select_cells` on one
+`leader_forward`); the in-process reference swarm of the tests is `leader_step` +
+`refine_and_fuse`. None of them restates a step.
+
+Peer-statistics timing (the rule the follower processes follow too): a follower computes frame t
+with, from each peer, that peer's newest statistics of a frame before t, and no older than
+`max_age_frames`; the statistics of frame t are shared after frame t's result.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
 
 import numpy as np
 import torch
@@ -22,19 +33,26 @@ from skyseg_edge.adapt import (
     BnStatistics,
     CrossDeviceBnAdaptation,
     LnAdaptation,
+    PeerStatsBank,
     adapt_batch_norms,
     adapt_layer_norms,
 )
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA
+from skyseg_edge.config import MissionConfig
+from skyseg_edge.data import Box
 from skyseg_edge.fusion import FusedMap, Refinement, fuse_refinements
-from skyseg_edge.models import Checkpoint, family, image_to_tensor
+from skyseg_edge.models import Checkpoint, SegmentationOutput, family, image_to_tensor
 from skyseg_edge.selection import (
     DEFAULT_TOKEN_SCORE,
     PAPER_STAGE_WEIGHTS,
     SelectedCell,
     cell_scores,
+    selector,
     top_k_cells,
 )
+
+#: How old peer statistics may be, in frames (the swarm's rule, module docstring).
+MAX_PEER_AGE_FRAMES = 1
 
 
 @dataclass(frozen=True)
@@ -44,6 +62,15 @@ class SelectionConfig:
     selector: str = "attention"
     stage_weights: tuple[float, ...] = PAPER_STAGE_WEIGHTS
     token_score: str = DEFAULT_TOKEN_SCORE
+
+    @classmethod
+    def of_mission(cls, config: MissionConfig) -> SelectionConfig:
+        return cls(config.selector, tuple(config.stage_weights), config.token_score)
+
+
+def selection_rng(seed: int, frame_id: int) -> np.random.Generator:
+    """The random selector's generator for one frame: the same in every process that selects."""
+    return np.random.default_rng([seed, frame_id, 0x5E1EC7])
 
 
 def _elapsed_ms(start: float) -> float:
@@ -96,48 +123,77 @@ class LeaderOutput:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-def leader_step(
-    leader: LeaderModel,
-    image: np.ndarray,
+@dataclass
+class LeaderForward:
+    """One leader forward pass: the model's output and its coarse maps on the fused grid,
+    coarse_labels int16 (H, W) and coarse_probabilities float32 (H, W); wall ms of each part."""
+
+    output: SegmentationOutput
+    coarse_labels: np.ndarray
+    coarse_probabilities: np.ndarray
+    inference_wall_ms: float
+    upsample_wall_ms: float
+
+
+def leader_forward(leader: LeaderModel, image: np.ndarray, *, fused_hw: tuple[int, int],
+                   attention: bool) -> LeaderForward:
+    """Segment the leader's capture (H_L, W_L, 3); with `attention` the attention maps too.
+
+    SegFormer's attention with explicit softmax (needed to return the maps) and the fused kernel
+    it uses otherwise differ in the last bits, so a selector that does not read the maps gets a
+    forward pass without them.
+    """
+    start = time.perf_counter()
+    with torch.inference_mode():
+        output = leader.model(image_to_tensor(image), output_attentions=attention)
+    inference_wall_ms = _elapsed_ms(start)
+    start = time.perf_counter()
+    coarse_labels, coarse_probabilities = probabilities_and_labels(output.logits, fused_hw)
+    return LeaderForward(output, coarse_labels, coarse_probabilities, inference_wall_ms, _elapsed_ms(start))
+
+
+def select_cells(
+    forward: LeaderForward,
     *,
-    fused_hw: tuple[int, int],
     grid: tuple[int, int],
     k: int,
     selection: SelectionConfig = SelectionConfig(),
     rng: np.random.Generator | None = None,
     ground_truth: np.ndarray | None = None,
 ) -> LeaderOutput:
-    """Segment the leader's capture (H_L, W_L, 3) and choose k cells of the grid.
+    """Choose k cells of the grid on one forward pass.
 
     ground_truth (fused_hw) is only needed by the oracle selector (evaluation only).
     """
-    timings: dict[str, float] = {}
     start = time.perf_counter()
-    wants_attention = selection.selector == "attention"
-    with torch.inference_mode():
-        output = leader.model(image_to_tensor(image), output_attentions=wants_attention)
-    timings["leader_inference_ms"] = _elapsed_ms(start)
-
-    start = time.perf_counter()
-    coarse_labels, coarse_probabilities = probabilities_and_labels(output.logits, fused_hw)
-    timings["upsample_ms"] = _elapsed_ms(start)
-
-    start = time.perf_counter()
+    chosen = selector(selection.selector)
+    if chosen.uses_attention and forward.output.attentions is None:
+        raise ValueError("the attention selector needs a leader forward pass that computes attention maps")
     scores = cell_scores(
         selection.selector,
         grid,
-        attentions=[a[0] for a in output.attentions] if wants_attention else None,
-        stage_hw=output.stage_hw,
+        attentions=[a[0] for a in forward.output.attentions] if chosen.uses_attention else None,
+        stage_hw=forward.output.stage_hw,
         weights=selection.stage_weights,
         token_score=selection.token_score,
-        probabilities=torch.softmax(output.logits[0].float(), dim=0).numpy() if selection.selector == "entropy" else None,
-        coarse_labels=coarse_labels,
+        probabilities=(torch.softmax(forward.output.logits[0].float(), dim=0).numpy()
+                       if chosen.uses_probabilities else None),
+        coarse_labels=forward.coarse_labels,
         ground_truth=ground_truth,
         rng=rng,
     )
     cells = top_k_cells(scores, k)
-    timings["selection_ms"] = _elapsed_ms(start)
-    return LeaderOutput(coarse_labels, coarse_probabilities, scores, cells, timings)
+    timings = {"leader_inference_ms": forward.inference_wall_ms, "upsample_ms": forward.upsample_wall_ms,
+               "selection_ms": _elapsed_ms(start)}
+    return LeaderOutput(forward.coarse_labels, forward.coarse_probabilities, scores, cells, timings)
+
+
+def leader_step(leader: LeaderModel, image: np.ndarray, *, fused_hw: tuple[int, int],
+                selection: SelectionConfig = SelectionConfig(), **choice) -> LeaderOutput:
+    """Segment the leader's capture (H_L, W_L, 3) and choose cells: `leader_forward` with the
+    attention maps the selector needs, then `select_cells` (choice: its grid, k, rng, ground_truth)."""
+    forward = leader_forward(leader, image, fused_hw=fused_hw, attention=selector(selection.selector).uses_attention)
+    return select_cells(forward, selection=selection, **choice)
 
 
 def assign_cells(cells: Sequence[SelectedCell], follower_ids: Sequence[int]) -> dict[int, SelectedCell]:
@@ -204,26 +260,86 @@ def follower_step(follower: FollowerModel, image: np.ndarray, *, peers: Sequence
 
 
 # ---------------------------------------------------------------------------------------------
+# Followers in one process
+
+
+class FollowerTeam:
+    """Followers {id: model} in one process with their banks of peer statistics.
+
+    `refine` steps each assigned follower with its peers' statistics of earlier frames, then
+    shares every participant's statistics of this frame with every other participant.
+    """
+
+    def __init__(self, followers: Mapping[int, FollowerModel], *, max_age_frames: int = MAX_PEER_AGE_FRAMES):
+        self.followers = dict(sorted(followers.items()))
+        self.banks = {follower_id: PeerStatsBank(max_age_frames) for follower_id in self.followers}
+
+    def refine(self, frame_id: int, images: Mapping[int, np.ndarray]) -> dict[int, FollowerOutput]:
+        """images: {follower id: its capture of the cell it was assigned}, in assignment order."""
+        outputs: dict[int, FollowerOutput] = {}
+        for follower_id, image in images.items():
+            peers = [stats for _, stats in self.banks[follower_id].for_frame(frame_id)]
+            outputs[follower_id] = follower_step(self.followers[follower_id], image, peers=peers)
+        for sender, output in outputs.items():
+            if output.statistics is None:
+                continue
+            for receiver in outputs:
+                if receiver != sender:
+                    self.banks[receiver].put(sender, frame_id, output.statistics)
+        return outputs
+
+
+# ---------------------------------------------------------------------------------------------
 # Fusion
 
 
-def fuse(
+def fuse_frame(
     leader_output: LeaderOutput,
+    assignment: Mapping[int, SelectedCell],
     refinements: Mapping[int, tuple[np.ndarray, np.ndarray]],
-    fused_boxes: Sequence,
+    fused_boxes: Sequence[Box],
+    grid: tuple[int, int],
     method: str = "probability",
 ) -> FusedMap:
-    """Fuse refinements {cell index: (labels, probabilities)} into the leader's coarse map.
+    """Fuse the refinements {follower id: (labels, probabilities)} of the followers' assigned
+    cells into the leader's coarse map.
 
-    fused_boxes: every cell's box on the fused grid (objects with x0, y0, x1, y1), row-major.
-    Cells without a refinement keep the coarse result.
+    fused_boxes: every cell's box on the fused grid, row-major. Cells without a refinement keep
+    the coarse result.
     """
-    pasted = {
-        index: Refinement(
-            box=(fused_boxes[index].x0, fused_boxes[index].y0, fused_boxes[index].x1, fused_boxes[index].y1),
-            labels=labels,
-            probabilities=probabilities,
-        )
-        for index, (labels, probabilities) in refinements.items()
-    }
+    pasted = {}
+    for follower_id, (labels, probabilities) in refinements.items():
+        index = assignment[follower_id].index(grid)
+        box = fused_boxes[index]
+        pasted[index] = Refinement(box=(box.x0, box.y0, box.x1, box.y1), labels=labels, probabilities=probabilities)
     return fuse_refinements(leader_output.coarse_labels, leader_output.coarse_probabilities, pasted, method)
+
+
+@dataclass
+class TeamFrame:
+    """The follower part of one in-process frame: the cell each follower got, their outputs and
+    the fused maps by method."""
+
+    assignment: dict[int, SelectedCell]
+    followers: dict[int, FollowerOutput]
+    fused: dict[str, FusedMap]
+
+
+def refine_and_fuse(
+    frame_id: int,
+    leader_output: LeaderOutput,
+    team: FollowerTeam,
+    capture: Callable[[int], np.ndarray],
+    *,
+    fused_boxes: Sequence[Box],
+    grid: tuple[int, int],
+    methods: Sequence[str],
+) -> TeamFrame:
+    """The rest of a frame in one process: assign the selected cells to the team, refine each
+    follower's capture (`capture(cell index)` -> image), fuse by every method in `methods`."""
+    assignment = assign_cells(leader_output.cells, list(team.followers))
+    outputs = team.refine(frame_id, {fid: capture(cell.index(grid)) for fid, cell in assignment.items()})
+    refinements = {fid: (out.labels, out.probabilities) for fid, out in outputs.items()}
+    fused = {method: fuse_frame(leader_output, assignment, refinements, fused_boxes, grid, method)
+             for method in methods}
+    return TeamFrame(assignment, outputs, fused)

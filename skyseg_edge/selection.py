@@ -35,16 +35,17 @@ The comparison selectors of the paper and of SparseRefine share one interface:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
 
+from skyseg_edge.data.classes import IGNORE_INDEX
+
 #: Stage weights w1..w4 of the paper's weighted sum (Table "Impact of Weighting Factors").
 PAPER_STAGE_WEIGHTS = (0.1, 0.2, 0.3, 0.4)
 
-SELECTORS = ("attention", "random", "order", "reverse", "entropy", "oracle")
 TOKEN_SCORES = ("entropy", "peak", "received")
 DEFAULT_TOKEN_SCORE = "entropy"
 
@@ -167,7 +168,7 @@ def entropy_cell_scores(probabilities: np.ndarray, grid: tuple[int, int]) -> np.
 
 
 def oracle_cell_scores(coarse_labels: np.ndarray, ground_truth: np.ndarray, grid: tuple[int, int],
-                       ignore_index: int = 255) -> np.ndarray:
+                       ignore_index: int = IGNORE_INDEX) -> np.ndarray:
     """Evaluation only: the share of wrong coarse pixels per cell (ignored pixels count as right)."""
     if coarse_labels.shape != ground_truth.shape:
         raise ValueError(f"coarse labels {coarse_labels.shape} and ground truth {ground_truth.shape} differ")
@@ -196,8 +197,57 @@ def top_k_cells(scores: np.ndarray, k: int) -> list[SelectedCell]:
     return [SelectedCell(row=int(i // cols), col=int(i % cols), score=float(flat[i])) for i in order]
 
 
+@dataclass(frozen=True)
+class Selector:
+    """One way of scoring the selection cells.
+
+    score(grid, **inputs) -> (rows, cols); `needs` names the inputs of `cell_scores` it reads,
+    with what to say when one is missing.
+    """
+
+    score: Callable[..., np.ndarray]
+    needs: dict[str, str]
+
+    @property
+    def uses_attention(self) -> bool:
+        """Whether the leader must return its attention maps for this selector."""
+        return "attentions" in self.needs
+
+    @property
+    def uses_probabilities(self) -> bool:
+        """Whether the leader must hand over its full coarse class distribution."""
+        return "probabilities" in self.needs
+
+
+#: The selectors by name: the paper's attention-based one and its comparison selectors.
+SELECTOR_REGISTRY: dict[str, Selector] = {
+    "attention": Selector(
+        lambda grid, attentions, stage_hw, weights, token_score: attention_cell_scores(
+            attentions, stage_hw, grid, weights, token_score),
+        {"attentions": "the leader's attention maps", "stage_hw": "the leader's attention maps",
+         "weights": "stage weights", "token_score": "a token score"}),
+    "random": Selector(lambda grid, rng: random_cell_scores(grid, rng), {"rng": "a seeded numpy Generator"}),
+    "order": Selector(lambda grid: order_cell_scores(grid), {}),
+    "reverse": Selector(lambda grid: order_cell_scores(grid, reverse=True), {}),
+    "entropy": Selector(lambda grid, probabilities: entropy_cell_scores(probabilities, grid),
+                        {"probabilities": "the coarse probabilities"}),
+    "oracle": Selector(lambda grid, coarse_labels, ground_truth: oracle_cell_scores(coarse_labels, ground_truth, grid),
+                       {"coarse_labels": "the coarse labels and the ground truth (evaluation only)",
+                        "ground_truth": "the coarse labels and the ground truth (evaluation only)"}),
+}
+SELECTORS = tuple(SELECTOR_REGISTRY)
+
+
+def selector(name: str) -> Selector:
+    """The registered selector `name`; a ValueError naming the valid ones otherwise."""
+    try:
+        return SELECTOR_REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown selector {name!r}; valid: {', '.join(SELECTORS)}") from None
+
+
 def cell_scores(
-    selector: str,
+    name: str,
     grid: tuple[int, int],
     *,
     attentions: Sequence[np.ndarray] | None = None,
@@ -209,23 +259,13 @@ def cell_scores(
     ground_truth: np.ndarray | None = None,
     rng: np.random.Generator | None = None,
 ) -> np.ndarray:
-    """Scores of every selection cell under one selector; each selector needs its own inputs."""
-    if selector == "attention":
-        if attentions is None or stage_hw is None:
-            raise ValueError("the attention selector needs the leader's attention maps")
-        return attention_cell_scores(attentions, stage_hw, grid, weights, token_score)
-    if selector == "entropy":
-        if probabilities is None:
-            raise ValueError("the entropy selector needs the coarse probabilities")
-        return entropy_cell_scores(probabilities, grid)
-    if selector == "oracle":
-        if coarse_labels is None or ground_truth is None:
-            raise ValueError("the oracle selector needs the coarse labels and the ground truth (evaluation only)")
-        return oracle_cell_scores(coarse_labels, ground_truth, grid)
-    if selector in ("order", "reverse"):
-        return order_cell_scores(grid, reverse=selector == "reverse")
-    if selector == "random":
-        if rng is None:
-            raise ValueError("the random selector needs a seeded numpy Generator")
-        return random_cell_scores(grid, rng)
-    raise ValueError(f"unknown selector {selector!r}; valid: {', '.join(SELECTORS)}")
+    """Scores (rows, cols) of every selection cell under selector `name`, which reads only the
+    inputs it needs: attentions (per block (heads, queries, keys)) with their stage_hw, weights
+    and token_score; probabilities (classes, H, W); coarse_labels and ground_truth (H, W); rng."""
+    chosen = selector(name)
+    given = {"attentions": attentions, "stage_hw": stage_hw, "weights": weights, "token_score": token_score,
+             "probabilities": probabilities, "coarse_labels": coarse_labels, "ground_truth": ground_truth, "rng": rng}
+    for needed, what in chosen.needs.items():
+        if given[needed] is None:
+            raise ValueError(f"the {name} selector needs {what}")
+    return chosen.score(grid, **{needed: given[needed] for needed in chosen.needs})

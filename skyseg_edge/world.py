@@ -10,15 +10,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from skyseg_edge.atomic import atomic_path
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import (
-    CORRUPTIONS,
+    CLEAN,
+    PAPER_CAMERAS,
+    WEATHERS,
     Box,
     CameraSetup,
     GeoReference,
@@ -31,9 +33,6 @@ from skyseg_edge.data import (
     open_dataset,
     selection_cells,
 )
-
-CLEAN = "clean"
-WEATHERS = (CLEAN, *CORRUPTIONS)
 
 #: Camera ids in capture seeds: the leader, followers (which add the box corner), and the
 #: single high-cost UAV of the baselines.
@@ -111,16 +110,13 @@ class World:
         scene = self.dataset[index]
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         meta = {"class_names": list(scene.class_names), "geo": dataclasses.asdict(scene.geo), "name": scene.name}
-        # Write under a temporary name and rename, so a concurrent reader never sees half a file.
         for part, write in (
             ("image.npy", lambda f: np.save(f, scene.image)),
             ("labels.npy", lambda f: np.save(f, scene.labels)),
             ("meta.json", lambda f: f.write(json.dumps(meta).encode())),
         ):
-            partial = paths[part].with_name(f"{paths[part].name}.{os.getpid()}.tmp")
-            with open(partial, "wb") as f:
+            with atomic_path(paths[part]) as partial, open(partial, "wb") as f:
                 write(f)
-            partial.replace(paths[part])
         return scene
 
     def prepare(self, indices) -> None:
@@ -134,6 +130,11 @@ class World:
     def cells(self, index: int) -> list[Box]:
         """The selection grid's cells in scene pixels, row-major."""
         return selection_cells(self.scene_hw(index), self.setup.grid)
+
+    def box_over_the_wire(self, index: int, box: Box) -> Box:
+        """The box a follower flies to: sent as GPS corners and turned back into scene pixels."""
+        geo = self.scene(index).geo
+        return Box.from_gps(box.to_gps(geo), geo)
 
     def fused_boxes(self, index: int) -> list[Box]:
         """The same cells in fused-map pixels."""
@@ -168,7 +169,7 @@ class World:
 def mission_world(config: MissionConfig) -> World:
     """The world of a mission: its data set and split, cameras (size, grid, sensor) and weather."""
     dataset = open_dataset(config.dataset, config.split)
-    base = {"sdd": CameraSetup(), "floodnet": CameraSetup.floodnet()}.get(config.camera, dataset.camera)
+    base = PAPER_CAMERAS.get(config.camera, dataset.camera)
     setup = dataclasses.replace(base, grid=tuple(config.grid), low_cost=config.low_cost)
     return World(config.dataset, config.split, setup=setup, weather=Weather(config.corruption, config.severity),
                  seed=config.seed, cache_dir=config.scene_cache or None)

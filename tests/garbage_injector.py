@@ -11,7 +11,9 @@ import time
 import numpy as np
 
 from skyseg_edge.protocol import BnStats, RefinementResult, encode
-from skyseg_edge.transport import ZenohSettings, loopback_endpoint, open_session
+import zenoh
+
+from skyseg_edge.transport import ZenohSettings, loopback_endpoint
 from skyseg_edge.transport import keys
 
 
@@ -28,7 +30,7 @@ def garbage_payloads(rng: np.random.Generator) -> list[bytes]:
 
 def main() -> None:
     swarm, endpoint, followers = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    session = open_session(ZenohSettings(connect=(endpoint,), listen=(loopback_endpoint(0),)))
+    session = zenoh.open(ZenohSettings(connect=(endpoint,), listen=(loopback_endpoint(0),)).to_zenoh_config())
     rng = np.random.default_rng(0)
     targets = []
     for follower in range(1, followers + 1):

@@ -20,6 +20,7 @@ import pytest
 from bench import missions, plots, volume
 from bench.__main__ import follower_counts
 from bench.harness import FigureMismatch, Options, markdown_table
+from skyseg_edge.nodes.stages import FOLLOWER_PATH
 from swarm_support import random_weights
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -29,9 +30,8 @@ def _record(paths: dict[str, float], leader: dict[str, float]) -> dict:
     """A frame record with the given follower path stages and leader stages (wall = device)."""
     stages = {name: {"wall_ms": ms, "device_ms": ms, "overrun": False} for name, ms in leader.items()}
     for follower, ms in paths.items():
-        for stage in missions.FOLLOWER_STAGES:
-            stages[f"{stage}/{follower}"] = {"wall_ms": ms / len(missions.FOLLOWER_STAGES), "device_ms": 0.0,
-                                             "overrun": True}
+        for stage in FOLLOWER_PATH:
+            stages[f"{stage}/{follower}"] = {"wall_ms": ms / len(FOLLOWER_PATH), "device_ms": 0.0, "overrun": True}
     return {"frame": 0, "stages": stages}
 
 

@@ -18,7 +18,7 @@ from skyseg_edge.cli import build_parser
 from skyseg_edge.deploy import health, router, runner, traffic
 from skyseg_edge.deploy.compose import ComposeError, host_value, read_compose, split_image
 from skyseg_edge.deploy.network import LinkCounters
-from skyseg_edge.nodes.options import zenoh_settings
+from skyseg_edge.transport.options import zenoh_settings
 from skyseg_edge.transport import ZenohSettings
 
 ROOT = Path(__file__).resolve().parent.parent

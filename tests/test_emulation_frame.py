@@ -7,13 +7,12 @@ import pytest
 from skyseg_edge.emulation.clock import DeviceClock, FrameTimes, transit_time
 from skyseg_edge.emulation.device import get_device_profile
 from skyseg_edge.emulation.frame import (
-    SDD_BNSTATS_BYTES_PER_PEER,
-    SDD_RESULT_BYTES,
     FollowerPath,
     critical_path_ms,
     predict_frame,
 )
 from skyseg_edge.emulation.link import LinkModel, parse_link_profile
+from skyseg_edge.protocol import PAPER_BNSTATS_BYTES, PAPER_RESULT_BYTES
 
 FOLLOWERS = ("follower-1", "follower-2", "follower-3")
 SDD_HW = (400, 600)
@@ -61,7 +60,7 @@ def _l3f_latency_ms(link: str, bnstats_bytes_per_peer: int) -> float:
 def test_shared_24_mbit_channel_adds_the_transfer_of_three_results():
     ideal_ms = _l3f_latency_ms("ideal", bnstats_bytes_per_peer=0)
     shared_ms = _l3f_latency_ms("rate=24mbit,latency=2ms,shared=yes", bnstats_bytes_per_peer=0)
-    three_results_ms = 3 * SDD_RESULT_BYTES * 8 / 24e6 * 1000  # 1440 ms
+    three_results_ms = 3 * PAPER_RESULT_BYTES * 8 / 24e6 * 1000  # 1440 ms
     # + the request's and the last result's 2 ms latency
     assert shared_ms - ideal_ms == pytest.approx(three_results_ms + 2 * 2.0)
 
@@ -73,8 +72,8 @@ def test_bn_stats_sent_after_a_result_delay_the_next_followers_result():
     follower 2's radio is busy receiving until 503.83, so its result is [503.83, 983.83], its BN
     stats [983.83, 1031.49]; follower 3's result [1031.49, 1511.49] (times after the sends).
     """
-    bnstats_ms = SDD_BNSTATS_BYTES_PER_PEER * 8 / 24e6 * 1000
-    with_bnstats_ms = _l3f_latency_ms("rate=24mbit,shared=yes", SDD_BNSTATS_BYTES_PER_PEER)
+    bnstats_ms = PAPER_BNSTATS_BYTES * 8 / 24e6 * 1000
+    with_bnstats_ms = _l3f_latency_ms("rate=24mbit,shared=yes", PAPER_BNSTATS_BYTES)
     ideal_ms = _l3f_latency_ms("ideal", 0)
     assert with_bnstats_ms - ideal_ms == pytest.approx(3 * 480.0 + 3 * bnstats_ms)
     assert 3 * 480.0 + 3 * bnstats_ms == pytest.approx(1511.49, abs=0.01)
@@ -112,7 +111,7 @@ def test_per_process_clocks_and_link_models_agree_with_the_frame_prediction(link
     for name, follower in followers.items():
         request_transit_ms = follower.receive(requests[name])
         follower.clock.compute("deeplabv3plus-mobilenetv2", SDD_HW, wall_ms=200.0)
-        results[name] = (request_transit_ms, follower.send("leader", SDD_RESULT_BYTES), follower.clock.now_ms())
+        results[name] = (request_transit_ms, follower.send("leader", PAPER_RESULT_BYTES), follower.clock.now_ms())
     paths = []
     for name, (request_transit_ms, message, _) in sorted(results.items(), key=lambda item: item[1][1][3]):
         result_transit_ms = leader.receive(message)

@@ -15,7 +15,7 @@ from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import FLOODNET_CLASSES
 from skyseg_edge.evaluation.matrix import REPLACEMENT, PROBABILITY, SEGFORMER_ROLE, SwarmRun
 from skyseg_edge.evaluation.runs import WeatherStream
-from skyseg_edge.mission import InProcessSwarm
+from reference_swarm import InProcessSwarm
 from skyseg_edge.models import create, load_checkpoint, save_checkpoint
 from skyseg_edge.pipeline import FollowerModel, LeaderModel, SelectionConfig
 from skyseg_edge.world import Weather, World

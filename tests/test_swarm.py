@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from skyseg_edge.config import MissionConfig
-from skyseg_edge.mission import InProcessSwarm
+from reference_swarm import InProcessSwarm
 from skyseg_edge.models import load_checkpoint
 from skyseg_edge.pipeline import FollowerModel, LeaderModel
 from skyseg_edge.transport import free_loopback_ports, loopback_endpoint

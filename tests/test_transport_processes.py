@@ -138,8 +138,8 @@ def test_twenty_results_and_bnstats_arrive_complete_with_exact_counters(peers):
 
     assert sorted(e.message.frame_id for e in results) == list(range(count))
     assert sorted(e.message.frame_id for e in stats) == list(range(count))
-    assert all(e.data_bytes == 1_440_000 for e in results)
-    assert all(e.data_bytes == 71_488 for e in stats)
+    assert all(e.envelope.data_bytes == 1_440_000 for e in results)
+    assert all(e.envelope.data_bytes == 71_488 for e in stats)
     received = {
         part: at_leader["received"][part] | at_follower["received"][part] for part in ("by_type", "by_link")
     }
@@ -166,9 +166,11 @@ def test_peers_connected_only_to_a_third_find_each_other_by_gossip(peers):
     with Transport(settings(port_b, port_c), swarm=SWARM, role="leader", node_id=0) as leader:
         leader.subscribe_results(inbox)
         sender = peers("send", "--id", 5, "--listen", port_a, "--connect", port_c, "--results", 1, "--hw", "4,6")
-        envelope = leader.decode(take(inbox, Received, 20.0))
+        delivery = leader.decode(take(inbox, Received, 20.0))
         sender.expect("SENT")
-    assert envelope is not None and envelope.sender == "follower-5"
+    assert delivery is not None
+    envelope = delivery.envelope
+    assert envelope.sender == "follower-5"
     assert envelope.message.follower_id == 5
 
 

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from skyseg_edge.protocol import BnStats, PatchRequest, RefinementResult, encode
 from skyseg_edge.transport import (
@@ -14,10 +15,8 @@ from skyseg_edge.transport import (
     Received,
     Transport,
     ZenohSettings,
-    declare_publisher,
     free_loopback_ports,
     loopback_endpoint,
-    open_session,
 )
 from skyseg_edge.transport import keys
 
@@ -69,7 +68,7 @@ def test_patch_request_and_result_cross_with_counters(leader_and_follower):
         box_gps=((45.0, 7.0),) * 4, capture_hw=(400, 600), deadline_device_ms=500.0,
     )  # fmt: skip
     sent_bytes = leader.send_patch_request(request, sent_device_ms=100.0)
-    envelope = follower.decode(follower_inbox.get(timeout=TIMEOUT_S))
+    envelope = follower.decode(follower_inbox.get(timeout=TIMEOUT_S)).envelope
     assert envelope.message == request and envelope.sender == "leader" and envelope.sent_device_ms == 100.0
     assert envelope.payload_bytes == sent_bytes
     assert follower.wait_for_subscribers(keys.result_key(SWARM, 2), TIMEOUT_S)
@@ -99,10 +98,10 @@ def test_malformed_payloads_are_counted_and_dropped(leader_and_follower):
     inbox = queue.Queue()
     leader.subscribe_results(inbox)
     (port,) = free_loopback_ports(1)
-    session = open_session(settings(port, leader_port))
+    session = zenoh.open(settings(port, leader_port).to_zenoh_config())  # an outsider's raw session
     try:
-        junk = declare_publisher(session, keys.result_key(SWARM, 3), large=True)
-        wrong_key = declare_publisher(session, f"{SWARM}/result/not-an-id", large=True)
+        junk = session.declare_publisher(keys.result_key(SWARM, 3))
+        wrong_key = session.declare_publisher(f"{SWARM}/result/not-an-id")
         wait_until(lambda: junk.matching_status.matching and wrong_key.matching_status.matching)
         junk.put(b"\x00 not a message")
         junk.put(encode(small_result(4), swarm=SWARM, sender="follower-4"))  # follower 4 on 3's key
@@ -144,7 +143,7 @@ def test_bnstats_go_to_the_addressed_follower_only():
         )  # fmt: skip
         assert three.wait_for_subscribers(keys.bnstats_key(SWARM, 2, 3), TIMEOUT_S)
         three.send_bnstats(2, stats)
-        envelope = two.decode(inbox_two.get(timeout=TIMEOUT_S), bn_fingerprint="fp", bn_channels=8)
+        envelope = two.decode(inbox_two.get(timeout=TIMEOUT_S), bn_fingerprint="fp", bn_channels=8).envelope
         assert envelope.message.sender_id == 3 and envelope.data_bytes == 32
         assert set(three.counters.snapshot()["sent"]["by_link"]) == {"follower-3->follower-2"}
     assert inbox_one.empty()

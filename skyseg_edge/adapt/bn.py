@@ -46,6 +46,7 @@ from torch.nn import functional as F
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA, record_source_statistics, spatial_channel_stats
 from skyseg_edge.adapt.swap import replace_module
 from skyseg_edge.models import BnLayout, bn_layout
+from skyseg_edge.protocol import BnStats
 
 #: Largest finite float16; statistics beyond it cannot travel in the fp16 payload.
 FLOAT16_MAX = float(np.finfo(np.float16).max)
@@ -65,6 +66,15 @@ class BnStatistics:
     @property
     def data_bytes(self) -> int:
         return self.means.nbytes + self.variances.nbytes
+
+    def to_message(self, frame_id: int, sender_id: int) -> BnStats:
+        """The BN-stat message that carries these statistics of `frame_id` from follower `sender_id`."""
+        return BnStats(frame_id=frame_id, sender_id=sender_id, layout_fingerprint=self.fingerprint,
+                       means=self.means, variances=self.variances)
+
+    @classmethod
+    def from_message(cls, message: BnStats) -> BnStatistics:
+        return cls(message.means, message.variances, message.layout_fingerprint)
 
 
 class RobustBatchNorm2d(nn.BatchNorm2d):

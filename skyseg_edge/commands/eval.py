@@ -29,6 +29,7 @@ import json
 from pathlib import Path
 
 from skyseg_edge.arguments import positive_int
+from skyseg_edge.data import WEATHERS
 
 HELP = "reproduce the paper's evaluation tables (overall, adaptation, followers, selectors, fusion, weights)"
 
@@ -37,7 +38,6 @@ DEFAULT_FRAMES = 16
 #: `--quick`: a smoke test that finishes within 2 minutes on 2 cores.
 QUICK_FRAMES = 3
 QUICK_WEATHERS = ("clean", "fog")
-ALL_WEATHERS = ("clean", "snow", "fog", "frost")
 DEFAULT_JSON = "runs/eval/eval.json"
 DEFAULT_TOKEN_SCORES_JSON = "runs/eval/token-scores.json"
 #: The weight option of each checkpoint role.
@@ -50,10 +50,10 @@ WEIGHT_OPTIONS = {
 
 def _weathers(text: str) -> tuple[str, ...]:
     names = tuple(part.strip() for part in text.split(",") if part.strip())
-    unknown = [n for n in names if n not in ALL_WEATHERS]
+    unknown = [n for n in names if n not in WEATHERS]
     if not names or unknown or len(set(names)) != len(names):
         raise argparse.ArgumentTypeError(
-            f"expected distinct names from {','.join(ALL_WEATHERS)} separated by commas, got {text!r}")
+            f"expected distinct names from {','.join(WEATHERS)} separated by commas, got {text!r}")
     return names
 
 
@@ -65,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=positive_int, default=None,
                         help=f"scenes per weather (default: {DEFAULT_FRAMES}; {QUICK_FRAMES} with --quick)")
     parser.add_argument("--corruptions", type=_weathers, default=None, metavar="LIST",
-                        help=f"weathers to run (default: {','.join(ALL_WEATHERS)}; "
+                        help=f"weathers to run (default: {','.join(WEATHERS)}; "
                              f"{','.join(QUICK_WEATHERS)} with --quick)")
     parser.add_argument("--severity", type=int, default=5, choices=range(1, 6), metavar="1-5",
                         help="corruption severity (default: %(default)s, the paper's SDD-C)")
@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
         dataset=args.dataset,
         split=split,
         frames=args.frames or (QUICK_FRAMES if args.quick else DEFAULT_FRAMES),
-        weathers=args.corruptions or (QUICK_WEATHERS if args.quick else ALL_WEATHERS),
+        weathers=args.corruptions or (QUICK_WEATHERS if args.quick else WEATHERS),
         severity=args.severity,
         seed=args.seed,
         scene_cache=args.scene_cache,

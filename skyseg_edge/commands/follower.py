@@ -11,7 +11,8 @@ import argparse
 
 from skyseg_edge.config import add_mission_arguments
 from skyseg_edge.emulation import add_emulation_arguments
-from skyseg_edge.nodes.options import add_timing_arguments, add_zenoh_arguments
+from skyseg_edge.nodes.options import add_timing_arguments
+from skyseg_edge.transport.options import add_zenoh_arguments
 
 HELP = "run a follower UAV process"
 
@@ -33,10 +34,10 @@ def run(args: argparse.Namespace) -> int:
 
     from skyseg_edge.models import load_checkpoint
     from skyseg_edge.nodes.follower import FollowerNode
-    from skyseg_edge.nodes.options import zenoh_settings
     from skyseg_edge.nodes.runtime import configure_logging, node_context, weights_path
     from skyseg_edge.pipeline import FollowerModel
     from skyseg_edge.transport import Transport, stop_on_signals
+    from skyseg_edge.transport.options import zenoh_settings
     from skyseg_edge.transport.keys import node_name
 
     if args.id < 1:
@@ -48,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     model = FollowerModel(checkpoint, adapt=context.config.adapt)
     with stop_on_signals() as stop, Transport(zenoh_settings(args, "follower"), swarm=context.config.swarm,
                                               role="follower", node_id=args.id, radio=context.radio) as transport:
-        node = FollowerNode(args.id, context.world, model, transport, context.clock, context.radio,
+        node = FollowerNode(args.id, context.world, model, transport, context.clock,
                             config=context.config, peer_wait_ms=args.peer_wait_ms, max_age_frames=args.bn_max_age)
         try:
             node.run(stop)

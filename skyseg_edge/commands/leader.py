@@ -11,7 +11,8 @@ import argparse
 
 from skyseg_edge.config import add_mission_arguments
 from skyseg_edge.emulation import add_emulation_arguments
-from skyseg_edge.nodes.options import add_timing_arguments, add_zenoh_arguments
+from skyseg_edge.nodes.options import add_timing_arguments
+from skyseg_edge.transport.options import add_zenoh_arguments
 
 HELP = "run the leader UAV process"
 
@@ -41,11 +42,11 @@ def run(args: argparse.Namespace) -> int:
 
     from skyseg_edge.models import load_checkpoint
     from skyseg_edge.nodes.leader import LeaderNode
-    from skyseg_edge.nodes.options import zenoh_settings
     from skyseg_edge.nodes.records import summarise
     from skyseg_edge.nodes.runtime import configure_logging, node_context, weights_path
     from skyseg_edge.pipeline import LeaderModel
     from skyseg_edge.transport import Transport, stop_on_signals
+    from skyseg_edge.transport.options import zenoh_settings
 
     configure_logging(args.verbose)
     context = node_context(args, "leader")
@@ -54,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     out_dir = Path(args.out)
     with stop_on_signals() as stop, Transport(zenoh_settings(args, "leader"), swarm=context.config.swarm,
                                               role="leader", node_id=0, radio=context.radio) as transport:
-        node = LeaderNode(context.world, model, transport, context.clock, context.radio, config=context.config,
+        node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                           frames=args.frames, followers=args.followers, deadline_ms=args.deadline_ms,
                           out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet)
         records = node.run(stop, args.wait_s)

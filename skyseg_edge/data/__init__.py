@@ -5,6 +5,7 @@ See docs/data.md for the generator, the splits, the cameras and the measurements
 """
 
 from skyseg_edge.data.cameras import (
+    PAPER_CAMERAS,
     CameraSetup,
     box_to_fused,
     follower_capture,
@@ -16,13 +17,15 @@ from skyseg_edge.data.cameras import (
     selection_cells,
 )
 from skyseg_edge.data.classes import FLOODNET_CLASSES, IGNORE_INDEX, SDD_CLASSES, colorize, palette
-from skyseg_edge.data.corruptions import CORRUPTIONS, SEVERITIES, corrupt
+from skyseg_edge.data.corruptions import CLEAN, CORRUPTIONS, SEVERITIES, WEATHERS, corrupt
 from skyseg_edge.data.datasets import SPLITS, Dataset, DatasetError, open_dataset
 from skyseg_edge.data.geo import Box, GeoReference
 from skyseg_edge.data.scenes import DEFAULT_SCENE_HW, SCENE_GSD_M, Scene, generate_scene
 
 __all__ = [
+    "CLEAN",
     "CORRUPTIONS",
+    "WEATHERS",
     "DEFAULT_SCENE_HW",
     "FLOODNET_CLASSES",
     "IGNORE_INDEX",
@@ -32,6 +35,7 @@ __all__ = [
     "SPLITS",
     "Box",
     "CameraSetup",
+    "PAPER_CAMERAS",
     "Dataset",
     "DatasetError",
     "GeoReference",

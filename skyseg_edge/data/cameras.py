@@ -56,6 +56,11 @@ class CameraSetup:
         return cls((300, 400), (300, 400), (600, 800), grid, low_cost)
 
 
+#: The paper's two camera settings by name: SDD (600x400 captures, fused 1200x800) and FloodNet
+#: (400x300, fused 800x600).
+PAPER_CAMERAS: dict[str, CameraSetup] = {"sdd": CameraSetup(), "floodnet": CameraSetup.floodnet()}
+
+
 def selection_cells(scene_hw: tuple[int, int], grid: tuple[int, int]) -> list[Box]:
     """The cells of the selection grid in row-major order (cell index = row * cols + col).
 

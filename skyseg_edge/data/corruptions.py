@@ -22,6 +22,9 @@ import numpy as np
 from skyseg_edge.data.frost_textures import procedural_frost_textures
 
 CORRUPTIONS = ("snow", "fog", "frost")
+#: No shift at all, and every weather a mission can fly in.
+CLEAN = "clean"
+WEATHERS = (CLEAN, *CORRUPTIONS)
 SEVERITIES = (1, 2, 3, 4, 5)
 
 

@@ -18,7 +18,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from skyseg_edge.transport import ZenohSettings, open_session, stop_on_signals
+from skyseg_edge.transport import ZenohSettings, stop_on_signals
+from skyseg_edge.transport.session import _open_session as open_session
 
 
 def build_parser() -> argparse.ArgumentParser:

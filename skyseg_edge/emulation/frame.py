@@ -20,21 +20,8 @@ from dataclasses import dataclass
 
 from skyseg_edge.emulation.device import SDD_INPUT_HW, DeviceProfile
 from skyseg_edge.emulation.link import LinkModel, Transfer
+from skyseg_edge.protocol import PAPER_BNSTATS_BYTES, PAPER_RESULT_BYTES
 
-#: Stage names of a frame record, in frame order.
-LEADER_INFERENCE = "leader_inference"
-SELECTION = "selection"
-REQUEST_TRANSIT = "request_transit"
-CAPTURE = "capture"
-FOLLOWER_INFERENCE = "follower_inference"
-RESULT_TRANSIT = "result_transit"
-FUSION = "fusion"
-FRAME_STAGES = (LEADER_INFERENCE, SELECTION, REQUEST_TRANSIT, CAPTURE, FOLLOWER_INFERENCE, RESULT_TRANSIT, FUSION)
-
-#: DESIGN section 1: labels int16 + probability float32 per pixel of a 600x400 patch.
-SDD_RESULT_BYTES = 600 * 400 * (2 + 4)
-#: DESIGN section 1: 17,872 BN channels x (fp16 mean + fp16 variance), one copy per peer.
-SDD_BNSTATS_BYTES_PER_PEER = 17_872 * (2 + 2)
 
 
 @dataclass(frozen=True)
@@ -83,8 +70,8 @@ def predict_frame(
     followers: Sequence[str],
     *,
     request_bytes: int,
-    result_bytes: int = SDD_RESULT_BYTES,
-    bnstats_bytes_per_peer: int = SDD_BNSTATS_BYTES_PER_PEER,
+    result_bytes: int = PAPER_RESULT_BYTES,
+    bnstats_bytes_per_peer: int = PAPER_BNSTATS_BYTES,
     leader: str = "leader",
     leader_model: str = "segformer-b1",
     leader_hw: tuple[int, int] = SDD_INPUT_HW,

@@ -30,7 +30,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from skyseg_edge.emulation.frame import SDD_BNSTATS_BYTES_PER_PEER, SDD_RESULT_BYTES
+from skyseg_edge.protocol import PAPER_BNSTATS_BYTES, PAPER_RESULT_BYTES
 from skyseg_edge.emulation.link import LinkModel, LinkProfile, Sharing, parse_link_profile
 
 #: TCP payload per full segment: MTU 1500 minus IPv4 (20), TCP (20) and timestamp option (12) headers.
@@ -58,12 +58,12 @@ class PlannedMessage:
 
 #: Results queued behind one another and behind BN stats, then an idle link, then more of both.
 DEFAULT_SEQUENCE: tuple[PlannedMessage, ...] = (
-    PlannedMessage(0.0, SDD_RESULT_BYTES),
-    PlannedMessage(0.0, SDD_BNSTATS_BYTES_PER_PEER),
-    PlannedMessage(0.0, SDD_RESULT_BYTES),
-    PlannedMessage(1300.0, SDD_BNSTATS_BYTES_PER_PEER),
-    PlannedMessage(1300.0, SDD_RESULT_BYTES),
-    PlannedMessage(1310.0, SDD_BNSTATS_BYTES_PER_PEER),
+    PlannedMessage(0.0, PAPER_RESULT_BYTES),
+    PlannedMessage(0.0, PAPER_BNSTATS_BYTES),
+    PlannedMessage(0.0, PAPER_RESULT_BYTES),
+    PlannedMessage(1300.0, PAPER_BNSTATS_BYTES),
+    PlannedMessage(1300.0, PAPER_RESULT_BYTES),
+    PlannedMessage(1310.0, PAPER_BNSTATS_BYTES),
 )
 
 

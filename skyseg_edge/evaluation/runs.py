@@ -1,8 +1,9 @@
 """Flying the run matrix over one weather stream, sharing only what is provably identical.
 
-Every run computes what `mission.InProcessSwarm.run_frame` computes for its configuration, with
-the same pipeline functions in the same order (a test checks them frame for frame). What runs
-share, and why it is the same:
+Every run composes the pipeline's frame step (`pipeline`: a leader forward pass, a selection,
+the follower team with its statistics sharing, the fusion) for its configuration; a test checks
+the runs frame for frame against the in-process reference swarm. What runs share, and why it is
+the same:
 
 - Captures and ground truth: `World`'s captures are deterministic functions of (seed, scene,
   camera, box), so one `FrameCaptures` per frame serves every run.
@@ -10,9 +11,8 @@ share, and why it is the same:
   attention maps) does not depend on the followers or on the selector, and its LN statistics
   evolve the same way whoever consumes the result. One `LeaderStream` per (adaptation on/off,
   attention maps computed or not) serves every run with that leader; each run then selects its own
-  cells from the shared forward pass, as `leader_step` does. Runs whose selector is not attention
-  get a leader without attention maps, as in `leader_step`: SegFormer's explicit-softmax attention
-  (needed to return the maps) and the fused kernel it uses otherwise differ in the last bits.
+  cells from the shared forward pass (`pipeline.select_cells`). Runs whose selector does not read
+  attention maps get a forward pass without them, as in `pipeline.leader_step`.
 - Fusion: replacement and probability comparison of one run differ only in the fuse step, so a
   run fuses its refinements both ways when its rows need both.
 
@@ -24,35 +24,30 @@ loaded checkpoints).
 from __future__ import annotations
 
 import copy
-import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
-from skyseg_edge.adapt import PeerStatsBank
 from skyseg_edge.evaluation.matrix import LEADER_ROLE, Run, SingleUavRun, SwarmRun
 from skyseg_edge.fusion import FusedMap
 from skyseg_edge.metrics import confusion_matrix
-from skyseg_edge.mission import box_over_the_wire, selection_rng
-from skyseg_edge.models import Checkpoint, SegmentationOutput, image_to_tensor
+from skyseg_edge.models import Checkpoint
 from skyseg_edge.pipeline import (
     FollowerModel,
     FollowerOutput,
+    FollowerTeam,
+    LeaderForward,
     LeaderModel,
     LeaderOutput,
-    SelectionConfig,
-    assign_cells,
     follower_step,
-    fuse,
-    probabilities_and_labels,
+    leader_forward,
+    refine_and_fuse,
+    select_cells,
+    selection_rng,
 )
-from skyseg_edge.selection import SelectedCell, cell_scores, top_k_cells
+from skyseg_edge.selection import SelectedCell, selector
 from skyseg_edge.world import World
-
-#: How old peer statistics may be, in frames (InProcessSwarm's default, the swarm's rule).
-MAX_PEER_AGE_FRAMES = 1
 
 
 class FrameCaptures:
@@ -75,7 +70,7 @@ class FrameCaptures:
 
     def follower_image(self, cell_index: int) -> np.ndarray:
         if cell_index not in self._follower_images:
-            box = box_over_the_wire(self._cells[cell_index], self.world, self.scene_index)
+            box = self.world.box_over_the_wire(self.scene_index, self._cells[cell_index])
             self._follower_images[cell_index] = self.world.follower_image(self.scene_index, box)
         return self._follower_images[cell_index]
 
@@ -86,37 +81,6 @@ class FrameCaptures:
         return self._single_uav_image
 
 
-@dataclass
-class LeaderForward:
-    """One frame's leader forward pass; coarse maps on the fused grid, as `leader_step` makes them."""
-
-    output: SegmentationOutput
-    coarse_labels: np.ndarray
-    coarse_probabilities: np.ndarray
-    inference_wall_ms: float
-
-    def select(self, selection: SelectionConfig, grid: tuple[int, int], k: int,
-               rng: np.random.Generator, ground_truth: np.ndarray) -> LeaderOutput:
-        """`leader_step`'s selection of k cells on this forward pass."""
-        uses_attention = selection.selector == "attention"
-        if uses_attention and self.output.attentions is None:
-            raise ValueError("the attention selector needs a leader stream that computes attention maps")
-        scores = cell_scores(
-            selection.selector,
-            grid,
-            attentions=[a[0] for a in self.output.attentions] if uses_attention else None,
-            stage_hw=self.output.stage_hw,
-            weights=selection.stage_weights,
-            token_score=selection.token_score,
-            probabilities=(torch.softmax(self.output.logits[0].float(), dim=0).numpy()
-                           if selection.selector == "entropy" else None),
-            coarse_labels=self.coarse_labels,
-            ground_truth=ground_truth,
-            rng=rng,
-        )
-        return LeaderOutput(self.coarse_labels, self.coarse_probabilities, scores, top_k_cells(scores, k))
-
-
 class LeaderStream:
     """A leader model flown over the weather stream; one forward pass per frame for all its runs."""
 
@@ -125,44 +89,17 @@ class LeaderStream:
         self.attention = attention
 
     def forward(self, image: np.ndarray, fused_hw: tuple[int, int]) -> LeaderForward:
-        start = time.perf_counter()
-        with torch.inference_mode():
-            output = self.leader.model(image_to_tensor(image), output_attentions=self.attention)
-        inference_wall_ms = (time.perf_counter() - start) * 1000.0
-        coarse_labels, coarse_probabilities = probabilities_and_labels(output.logits, fused_hw)
-        return LeaderForward(output, coarse_labels, coarse_probabilities, inference_wall_ms)
+        return leader_forward(self.leader, image, fused_hw=fused_hw, attention=self.attention)
 
 
 def leader_stream_key(run: SwarmRun) -> tuple[bool, bool]:
     """(adaptation, attention maps): runs with the same key share a leader stream."""
-    return run.adapt, run.selection.selector == "attention"
+    return run.adapt, selector(run.selection.selector).uses_attention
 
 
-class FollowerTeam:
-    """The followers 1..n of one run with their memory banks, stepped as InProcessSwarm steps them."""
-
-    def __init__(self, checkpoint: Checkpoint, count: int, *, adapt: bool):
-        self.followers = {i: FollowerModel(copy.deepcopy(checkpoint), adapt=adapt) for i in range(1, count + 1)}
-        self.banks = {i: PeerStatsBank(MAX_PEER_AGE_FRAMES) for i in self.followers}
-
-    def refine(self, frame_id: int, assignment: dict[int, SelectedCell], captures: FrameCaptures,
-               grid: tuple[int, int]) -> dict[int, FollowerOutput]:
-        outputs: dict[int, FollowerOutput] = {}
-        for follower_id, cell in assignment.items():
-            peers = [stats for _, stats in self.banks[follower_id].for_frame(frame_id)]
-            outputs[follower_id] = follower_step(self.followers[follower_id],
-                                                 captures.follower_image(cell.index(grid)), peers=peers)
-        self._share_statistics(frame_id, outputs)
-        return outputs
-
-    def _share_statistics(self, frame_id: int, outputs: dict[int, FollowerOutput]) -> None:
-        """Every participant's statistics of this frame to every other participant's bank."""
-        for sender, output in outputs.items():
-            if output.statistics is None:
-                continue
-            for receiver in outputs:
-                if receiver != sender:
-                    self.banks[receiver].put(sender, frame_id, output.statistics)
+def follower_team(checkpoint: Checkpoint, count: int, *, adapt: bool) -> FollowerTeam:
+    """Followers 1..count, each a fresh copy of `checkpoint`."""
+    return FollowerTeam({i: FollowerModel(copy.deepcopy(checkpoint), adapt=adapt) for i in range(1, count + 1)})
 
 
 @dataclass
@@ -229,20 +166,18 @@ class SwarmRunner:
     def step(self, captures: FrameCaptures, forward: LeaderForward) -> SwarmFrame:
         frame_id = captures.frame_id
         k = min(self.run.followers, self.grid[0] * self.grid[1])
-        leader_output = forward.select(self.run.selection, self.grid, k, selection_rng(self.seed, frame_id),
-                                       captures.ground_truth)
+        leader_output = select_cells(forward, grid=self.grid, k=k, selection=self.run.selection,
+                                     rng=selection_rng(self.seed, frame_id), ground_truth=captures.ground_truth)
         self.result.frames += 1
         if self.team is None:
             self.result.add(None, leader_output.coarse_labels, captures.ground_truth)
             return SwarmFrame(leader_output, {}, {}, {})
-        assignment = assign_cells(leader_output.cells, list(self.team.followers))
-        outputs = self.team.refine(frame_id, assignment, captures, self.grid)
-        self.result.add_refinements(outputs)
-        refinements = {assignment[i].index(self.grid): (out.labels, out.probabilities) for i, out in outputs.items()}
-        fused = {method: fuse(leader_output, refinements, captures.fused_boxes, method) for method in self.fusions}
-        for method, fused_map in fused.items():
+        frame = refine_and_fuse(frame_id, leader_output, self.team, captures.follower_image,
+                                fused_boxes=captures.fused_boxes, grid=self.grid, methods=self.fusions)
+        self.result.add_refinements(frame.followers)
+        for method, fused_map in frame.fused.items():
             self.result.add(method, fused_map.labels, captures.ground_truth)
-        return SwarmFrame(leader_output, assignment, outputs, fused)
+        return SwarmFrame(leader_output, frame.assignment, frame.followers, frame.fused)
 
 
 class SingleUavRunner:
@@ -300,7 +235,7 @@ class WeatherStream:
             key = leader_stream_key(run)
             if key not in self.streams:
                 self.streams[key] = LeaderStream(leader, adapt=run.adapt, attention=key[1])
-            team = (FollowerTeam(checkpoints[run.follower_role], run.followers, adapt=run.adapt)
+            team = (follower_team(checkpoints[run.follower_role], run.followers, adapt=run.adapt)
                     if run.followers else None)
             self.swarm_runners[run] = SwarmRunner(run, fusions, team, grid=grid, seed=seed, num_classes=num_classes)
 

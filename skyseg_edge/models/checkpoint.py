@@ -23,6 +23,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from skyseg_edge.atomic import atomic_path
 from skyseg_edge.models.factory import MODEL_NAMES, create
 
 FORMAT_VERSION = 1
@@ -70,10 +71,8 @@ def save_checkpoint(
         "state_dict": {name: _fp16(tensor) for name, tensor in model.state_dict().items()},
         "norm_stats": {name: stat.detach().to("cpu", torch.float32).contiguous() for name, stat in norm_stats.items()},
     }
-    path = Path(path)
-    partial = path.with_name(path.name + ".partial")
-    torch.save(payload, partial)
-    os.replace(partial, path)
+    with atomic_path(path) as partial:
+        torch.save(payload, partial)
 
 
 def load_checkpoint(

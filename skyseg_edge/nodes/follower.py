@@ -1,10 +1,11 @@
 """The follower process: fly to the box the leader asks for, refine it, share BN statistics.
 
 Per patch request (frame t):
-1. the request is stamped and scheduled on this node's radio (device clock);
+1. the request arrives with its device-clock delivery through this node's radio (the
+   transport applies the radio model on both sides);
 2. before computing frame t, the follower waits (at most --peer-wait-ms) until it holds the BN
    statistics of its previous frame from every other follower that refined that frame, so the
-   statistics it adapts with do not depend on network timing (see `mission.py`);
+   statistics it adapts with do not depend on network timing (see `pipeline.py`);
 3. it turns the GPS corners back into a box, captures it, segments it with the peers'
    statistics of earlier frames, sends the refinement to the leader, then its own statistics to
    each other participant of frame t (results first: the result path never waits for peers).
@@ -16,7 +17,6 @@ and dropped; the node keeps running until SIGINT / SIGTERM.
 from __future__ import annotations
 
 import collections
-import json
 import logging
 import queue
 import threading
@@ -24,14 +24,14 @@ import time
 from pathlib import Path
 
 from skyseg_edge.adapt import BnStatistics, PeerStatsBank
+from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import Box
 from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
-from skyseg_edge.emulation.radio import Radio
 from skyseg_edge.nodes import stages
 from skyseg_edge.pipeline import FollowerModel, follower_step
-from skyseg_edge.protocol import BnStats, Envelope, PatchRequest, RefinementResult
-from skyseg_edge.transport import FOLLOWER, LivelinessEvent, Received, Transport
+from skyseg_edge.protocol import BnStats, PatchRequest, RefinementResult
+from skyseg_edge.transport import FOLLOWER, Delivery, LivelinessEvent, Transport
 from skyseg_edge.transport.keys import node_name
 from skyseg_edge.world import World
 
@@ -45,7 +45,7 @@ class FollowerNode:
     """One follower UAV. `run(stop)` serves patch requests until `stop` is set."""
 
     def __init__(self, follower_id: int, world: World, model: FollowerModel, transport: Transport,
-                 clock: DeviceClock, radio: Radio, *, config: MissionConfig, peer_wait_ms: float,
+                 clock: DeviceClock, *, config: MissionConfig, peer_wait_ms: float,
                  max_age_frames: int = 1):
         self.id = follower_id
         self.name = node_name("follower", follower_id)
@@ -53,12 +53,11 @@ class FollowerNode:
         self.model = model
         self.transport = transport
         self.clock = clock
-        self.radio = radio
         self.config = config
         self.peer_wait_s = peer_wait_ms / 1000.0
         self.bank = PeerStatsBank(max_age_frames)
         self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_CAPACITY)
-        self.pending: collections.deque[tuple[PatchRequest, Received, Envelope]] = collections.deque()
+        self.pending: collections.deque[tuple[PatchRequest, Delivery]] = collections.deque()
         self.bn_delivery_ms: dict[tuple[int, int], float] = {}
         self.last_frame = -1
         self.previous: PatchRequest | None = None
@@ -75,21 +74,19 @@ class FollowerNode:
             if item.joined and item.role == FOLLOWER:
                 self.transport.prepare_publishers([item.node_id])
             return
-        envelope = self.transport.decode(item, num_classes=self.model.num_classes, **self._bn_check)
-        if envelope is None:
+        delivery = self.transport.decode(item, num_classes=self.model.num_classes, **self._bn_check)
+        if delivery is None:
             return
-        message = envelope.message
+        message = delivery.message
         if isinstance(message, BnStats):
-            transfer = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms)
-            self.bn_delivery_ms[(message.sender_id, message.frame_id)] = transfer.delivery_ms
-            self.bank.put(message.sender_id, message.frame_id,
-                          BnStatistics(message.means, message.variances, message.layout_fingerprint))
+            self.bn_delivery_ms[(message.sender_id, message.frame_id)] = delivery.delivery_device_ms
+            self.bank.put(message.sender_id, message.frame_id, BnStatistics.from_message(message))
         elif isinstance(message, PatchRequest):
             if message.frame_id <= self.last_frame:
                 self.stale_requests += 1
                 log.warning("dropped a stale request for frame %d (at frame %d)", message.frame_id, self.last_frame)
                 return
-            self.pending.append((message, item, envelope))
+            self.pending.append((message, delivery))
 
     def _drain(self, timeout_s: float) -> None:
         try:
@@ -120,12 +117,10 @@ class FollowerNode:
 
     # -- one frame -----------------------------------------------------------------------
 
-    def _serve(self, request: PatchRequest, received: Received, envelope: Envelope) -> None:
+    def _serve(self, request: PatchRequest, delivery: Delivery) -> None:
         times = FrameTimes()
-        transfer = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms)
-        self.clock.receive(transfer.delivery_ms)
-        wall_transit_ms = max(0.0, (received.received_wall_ns - envelope.sent_wall_ns) / 1e6)
-        times.add(stages.REQUEST_TRANSIT, StageTime(wall_transit_ms, transfer.delivery_ms - envelope.sent_device_ms))
+        self.clock.receive(delivery.delivery_device_ms)
+        times.add(stages.REQUEST_TRANSIT, StageTime(delivery.wall_transit_ms, delivery.device_transit_ms))
 
         index = request.scene_index
         geo = self.world.scene(index).geo
@@ -146,9 +141,7 @@ class FollowerNode:
                                   labels=output.labels, probabilities=output.probabilities, timings_ms=timings)
         self.transport.send_result(result, sent_device_ms=self.clock.now_ms())
         if output.statistics is not None:
-            stats = BnStats(frame_id=request.frame_id, sender_id=self.id,
-                            layout_fingerprint=output.statistics.fingerprint,
-                            means=output.statistics.means, variances=output.statistics.variances)
+            stats = output.statistics.to_message(request.frame_id, self.id)
             for peer in request.participants:
                 if peer != self.id:
                     self.transport.send_bnstats(peer, stats, sent_device_ms=self.clock.now_ms())
@@ -167,11 +160,11 @@ class FollowerNode:
             if not self.pending:
                 self._drain(POLL_S)
                 continue
-            request, received, envelope = self.pending.popleft()
+            request, delivery = self.pending.popleft()
             self._wait_for_peers(stop)
             if stop.is_set():
                 break
-            self._serve(request, received, envelope)
+            self._serve(request, delivery)
 
     def report(self) -> dict:
         """What this follower did, for the mission summary."""
@@ -185,7 +178,5 @@ class FollowerNode:
 
     def write_report(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(path.name + ".partial")
-        partial.write_text(json.dumps(self.report(), indent=1))
-        partial.replace(path)
+        write_json_atomic(path, self.report(), indent=1)
 

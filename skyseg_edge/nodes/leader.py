@@ -16,28 +16,25 @@ no more cells, one that comes back gets cells again.
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
-from skyseg_edge.emulation.radio import Radio
 from skyseg_edge.metrics import confusion_matrix, mean_iou
-from skyseg_edge.mission import selection_config, selection_rng
 from skyseg_edge.nodes import stages
 from skyseg_edge.nodes.pictures import PictureWriter, frame_picture
 from skyseg_edge.nodes.records import FrameLog
 from skyseg_edge.config import MissionConfig
-from skyseg_edge.pipeline import LeaderModel, assign_cells, fuse, leader_step
+from skyseg_edge.pipeline import LeaderModel, SelectionConfig, assign_cells, fuse_frame, leader_step, selection_rng
 from skyseg_edge.progress import Progress
 from skyseg_edge.protocol import PatchRequest, RefinementResult
-from skyseg_edge.transport import FOLLOWER, LivelinessEvent, Transport
+from skyseg_edge.transport import FOLLOWER, Delivery, LivelinessEvent, Transport
 from skyseg_edge.transport.keys import node_name
 
 log = logging.getLogger(__name__)
@@ -46,26 +43,16 @@ INBOX_CAPACITY = 256
 POLL_S = 0.02
 
 
-@dataclass
-class Arrival:
-    """A refinement in hand: the message, when it arrived, and its modelled transfer."""
-
-    result: RefinementResult
-    transit: StageTime
-    delivery_ms: float
-
-
 class LeaderNode:
     """The leader UAV of one mission of `frames` frames."""
 
-    def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, radio: Radio, *,
+    def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, *,
                  config: MissionConfig, frames: int, followers: int, deadline_ms: float, out_dir: Path | None,
                  pictures: bool = True, show_progress: bool = True):
         self.world = world
         self.model = model
         self.transport = transport
         self.clock = clock
-        self.radio = radio
         self.config = config
         self.frames = frames
         self.followers_expected = followers
@@ -77,7 +64,7 @@ class LeaderNode:
         self.log = FrameLog(out_dir)
         self.pictures = PictureWriter() if pictures and out_dir is not None else None
         self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
-        self.selection = selection_config(config)
+        self.selection = SelectionConfig.of_mission(config)
 
     # -- intake --------------------------------------------------------------------------
 
@@ -102,10 +89,8 @@ class LeaderNode:
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        partial = self.out_dir / "status.json.partial"
-        partial.write_text(json.dumps({"state": state, "alive": sorted(self.alive),
-                                       "expected": self.followers_expected}))
-        partial.replace(self.out_dir / "status.json")
+        write_json_atomic(self.out_dir / "status.json",
+                          {"state": state, "alive": sorted(self.alive), "expected": self.followers_expected})
 
     def wait_for_followers(self, stop: threading.Event, timeout_s: float) -> set[int]:
         """Wait until the expected followers are alive (or `timeout_s`); the ones alive."""
@@ -124,10 +109,10 @@ class LeaderNode:
 
     # -- one frame -----------------------------------------------------------------------
 
-    def _collect(self, frame_id: int, assignment: dict, stop: threading.Event) -> tuple[dict[int, Arrival], int]:
+    def _collect(self, frame_id: int, assignment: dict, stop: threading.Event) -> tuple[dict[int, Delivery], int]:
         """Refinements of this frame until all arrived, their followers left, or the deadline."""
         pending = set(assignment)
-        arrivals: dict[int, Arrival] = {}
+        arrivals: dict[int, Delivery] = {}
         late = 0
         deadline = time.monotonic() + self.deadline_s
         while pending and not stop.is_set() and time.monotonic() < deadline:
@@ -138,10 +123,10 @@ class LeaderNode:
                 if not item.joined and item.node_id in pending:
                     pending.discard(item.node_id)
                 continue
-            envelope = self.transport.decode(item, num_classes=self.model.num_classes)
-            if envelope is None:
+            delivery = self.transport.decode(item, num_classes=self.model.num_classes)
+            if delivery is None:
                 continue
-            result = envelope.message
+            result: RefinementResult = delivery.message
             cell = assignment.get(result.follower_id)
             if result.frame_id != frame_id or result.follower_id not in pending:
                 late += 1
@@ -151,10 +136,7 @@ class LeaderNode:
                 log.warning("follower %d answered patch %s, asked %s; dropped",
                             result.follower_id, result.patch, (cell.row, cell.col))
                 continue
-            transfer = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms)
-            wall_ms = max(0.0, (item.received_wall_ns - envelope.sent_wall_ns) / 1e6)
-            arrivals[result.follower_id] = Arrival(
-                result, StageTime(wall_ms, transfer.delivery_ms - envelope.sent_device_ms), transfer.delivery_ms)
+            arrivals[result.follower_id] = delivery
             pending.discard(result.follower_id)
         return arrivals, late
 
@@ -196,19 +178,19 @@ class LeaderNode:
         wait_started = time.perf_counter()
         arrivals, late = self._collect(frame_id, assignment, stop)
         wait_wall_ms = (time.perf_counter() - wait_started) * 1000.0
-        wait_device_ms = self.clock.receive(max((a.delivery_ms for a in arrivals.values()), default=0.0))
+        wait_device_ms = self.clock.receive(max((a.delivery_device_ms for a in arrivals.values()), default=0.0))
         times.add(stages.RESULT_WAIT, StageTime(wait_wall_ms, wait_device_ms))
         for follower_id, arrival in sorted(arrivals.items()):
             follower = node_name(FOLLOWER, follower_id)
-            timings = arrival.result.timings_ms
+            timings = arrival.message.timings_ms
             for stage in stages.FOLLOWER_STAGES:
                 times.add(f"{stage}/{follower}", StageTime(timings[f"{stage}_wall_ms"], timings[f"{stage}_device_ms"]))
-            times.add(f"{stages.RESULT_TRANSIT}/{follower}", arrival.transit)
+            times.add(f"{stages.RESULT_TRANSIT}/{follower}", StageTime(arrival.wall_transit_ms, arrival.device_transit_ms))
 
         with self.clock.stage(stages.FUSION, times):
-            refinements = {assignment[i].index(setup.grid): (a.result.labels, a.result.probabilities)
-                           for i, a in arrivals.items()}
-            fused = fuse(output, refinements, self.world.fused_boxes(index), self.config.fusion)
+            refinements = {i: (a.message.labels, a.message.probabilities) for i, a in arrivals.items()}
+            fused = fuse_frame(output, assignment, refinements, self.world.fused_boxes(index), setup.grid,
+                               self.config.fusion)
         times.add(stages.E2E, StageTime((time.perf_counter() - started_wall) * 1000.0,
                                         self.clock.now_ms() - started_device))
 

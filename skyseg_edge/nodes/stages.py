@@ -25,5 +25,10 @@ RESULT_WAIT = "result_wait"
 FUSION = "fusion"
 E2E = "e2e"
 
+#: The leader's own stages, in frame order (the e2e time is theirs plus the leader's bookkeeping).
+LEADER_STAGES = (LEADER_CAPTURE, LEADER_INFERENCE, UPSAMPLE, SELECTION, REQUEST_SEND, RESULT_WAIT, FUSION)
 #: Stages a follower reports in its result's timings, in order.
 FOLLOWER_STAGES = (REQUEST_TRANSIT, FOLLOWER_CAPTURE, FOLLOWER_INFERENCE, FOLLOWER_POSTPROCESS)
+#: A follower's whole path through the frame as the leader records it: its stages, then the
+#: result's transit.
+FOLLOWER_PATH = (*FOLLOWER_STAGES, RESULT_TRANSIT)

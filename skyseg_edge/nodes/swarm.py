@@ -24,7 +24,8 @@ import numpy as np
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
 from skyseg_edge.nodes.records import summarise
 from skyseg_edge.progress import Progress
-from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
+from skyseg_edge.transport import FOLLOWER, LEADER
+from skyseg_edge.transport.options import LocalSwarmEndpoints
 
 #: How long a child gets to close its session after SIGTERM before it is killed.
 STOP_GRACE_S = 10.0
@@ -68,7 +69,7 @@ class SwarmLauncher:
     def __init__(self, plan: SwarmPlan):
         self.plan = plan
         self.children: list[Child] = []
-        self.port = free_loopback_ports(1)[0]
+        self.endpoints = LocalSwarmEndpoints()
 
     def _start(self, name: str, role: str, args: list[str], share: CpuShare) -> Child:
         logs = self.plan.out_dir / "logs"
@@ -87,18 +88,17 @@ class SwarmLauncher:
         """Start the followers, then the leader; returns the leader."""
         plan = self.plan
         shares = spread_processes(plan.followers + 1, plan.cores)
-        leader_endpoint = loopback_endpoint(self.port)
         for follower_id in range(1, plan.followers + 1):
             report = plan.out_dir / f"follower-{follower_id}.json"
             report.unlink(missing_ok=True)
             self._start(f"follower-{follower_id}", "follower", [
                 "--id", str(follower_id), "--report", str(report),
-                "--connect", leader_endpoint, "--listen", loopback_endpoint(0),
+                *self.endpoints.arguments(FOLLOWER),
                 *plan.shared_args, *plan.follower_args,
             ], shares[follower_id])
         return self._start("leader", "leader", [
             "--followers", str(plan.followers), "--frames", str(plan.frames), "--out", str(plan.out_dir),
-            "--listen", leader_endpoint, "--quiet", *plan.shared_args, *plan.leader_args,
+            *self.endpoints.arguments(LEADER), "--quiet", *plan.shared_args, *plan.leader_args,
         ], shares[0])
 
     def _status(self) -> dict:

@@ -32,6 +32,10 @@ RESULT_BYTES_PER_PIXEL = 6
 PAPER_BN_CHANNELS = 17_872
 #: Data bytes per BN channel: fp16 mean + fp16 variance (paper; DESIGN section 1).
 BN_BYTES_PER_CHANNEL = 4
+#: The paper's data bytes per message in its SDD setting: a 600x400 result (1,440,000) and one
+#: BN-stat payload to one peer (71,488).
+PAPER_RESULT_BYTES = 600 * 400 * RESULT_BYTES_PER_PIXEL
+PAPER_BNSTATS_BYTES = PAPER_BN_CHANNELS * BN_BYTES_PER_CHANNEL
 
 LABEL_DTYPE = np.dtype("<i2")
 PROBABILITY_DTYPE = np.dtype("<f4")

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-IGNORE_INDEX = 255
+from skyseg_edge.data.classes import IGNORE_INDEX
 
 
 @dataclass(frozen=True)

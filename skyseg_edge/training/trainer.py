@@ -32,7 +32,9 @@ from torch.nn import functional as F
 
 from skyseg_edge.adapt import record_bn_statistics, record_ln_statistics
 from skyseg_edge.data import CameraSetup, FLOODNET_CLASSES
-from skyseg_edge.metrics import ConfusionAccumulator, IGNORE_INDEX
+from skyseg_edge.atomic import atomic_path
+from skyseg_edge.data.classes import IGNORE_INDEX
+from skyseg_edge.metrics import ConfusionAccumulator
 from skyseg_edge.models import create, family, image_to_tensor, save_checkpoint
 from skyseg_edge.progress import Progress
 from skyseg_edge.training.augment import AugmentConfig, augment
@@ -153,18 +155,17 @@ def _batch(views: ViewSet, indices: np.ndarray, augment_config: AugmentConfig,
 
 def _save_state(path: Path, model, optimizer, rng: np.random.Generator, state: TrainState, config: TrainConfig) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
-    torch.save({
-        "config": dataclasses.asdict(config),
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "numpy_rng": rng.bit_generator.state,
-        "torch_rng": torch.get_rng_state(),
-        "step": state.step,
-        "history": state.history,
-        "train_time_s": state.train_time_s,
-    }, partial)
-    partial.replace(path)
+    with atomic_path(path) as partial:
+        torch.save({
+            "config": dataclasses.asdict(config),
+            "model": model.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "numpy_rng": rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "step": state.step,
+            "history": state.history,
+            "train_time_s": state.train_time_s,
+        }, partial)
 
 
 def _load_state(path: Path, model, optimizer, rng: np.random.Generator, config: TrainConfig) -> TrainState:

@@ -23,6 +23,7 @@ from skyseg_edge.data import (
     open_dataset,
     selection_cells,
 )
+from skyseg_edge.atomic import atomic_path
 from skyseg_edge.progress import Progress
 
 VIEW_KINDS = ("leader", "follower")
@@ -66,21 +67,18 @@ def build_views(kind: str, split: str, scenes: int, *, dataset: str = "synthetic
 
     stem.parent.mkdir(parents=True, exist_ok=True)
     count = scenes * views_per_scene
-    partial_images = images_path.with_name(images_path.name + ".partial")
-    partial_labels = labels_path.with_name(labels_path.name + ".partial")
-    images = np.lib.format.open_memmap(partial_images, mode="w+", dtype=np.uint8, shape=(count, height, width, 3))
-    labels = np.lib.format.open_memmap(partial_labels, mode="w+", dtype=np.uint8, shape=(count, height, width))
-    jobs = [(dataset, split, kind, index, setup) for index in range(scenes)]
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(max(1, workers)) as pool, \
-            Progress(scenes, f"rendering {split} {kind} views", enabled=show_progress) as bar:
-        for index, (scene_images, scene_labels) in enumerate(pool.imap(_render_scene, jobs)):
-            rows = slice(index * views_per_scene, (index + 1) * views_per_scene)
-            images[rows], labels[rows] = scene_images, scene_labels
-            bar.update(1)
-    images.flush()
-    labels.flush()
-    del images, labels
-    partial_images.replace(images_path)
-    partial_labels.replace(labels_path)
+    with atomic_path(images_path) as partial_images, atomic_path(labels_path) as partial_labels:
+        images = np.lib.format.open_memmap(partial_images, mode="w+", dtype=np.uint8, shape=(count, height, width, 3))
+        labels = np.lib.format.open_memmap(partial_labels, mode="w+", dtype=np.uint8, shape=(count, height, width))
+        jobs = [(dataset, split, kind, index, setup) for index in range(scenes)]
+        context = multiprocessing.get_context("spawn")
+        with context.Pool(max(1, workers)) as pool, \
+                Progress(scenes, f"rendering {split} {kind} views", enabled=show_progress) as bar:
+            for index, (scene_images, scene_labels) in enumerate(pool.imap(_render_scene, jobs)):
+                rows = slice(index * views_per_scene, (index + 1) * views_per_scene)
+                images[rows], labels[rows] = scene_images, scene_labels
+                bar.update(1)
+        images.flush()
+        labels.flush()
+        del images, labels
     return ViewSet(np.load(images_path, mmap_mode="r"), np.load(labels_path, mmap_mode="r"))

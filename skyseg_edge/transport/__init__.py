@@ -11,9 +11,9 @@ from skyseg_edge.transport.config import (
     loopback_endpoint,
 )
 from skyseg_edge.transport.counters import ByteCounters
-from skyseg_edge.transport.inbox import LivelinessEvent, Received
+from skyseg_edge.transport.inbox import Delivery, LivelinessEvent, Received
 from skyseg_edge.transport.keys import FOLLOWER, LEADER, LEADER_ID
-from skyseg_edge.transport.session import Transport, declare_publisher, open_session
+from skyseg_edge.transport.session import Transport
 from skyseg_edge.transport.shutdown import stop_on_signals
 
 __all__ = [
@@ -21,13 +21,12 @@ __all__ = [
     "LEADER",
     "LEADER_ID",
     "ByteCounters",
+    "Delivery",
     "LivelinessEvent",
     "Received",
     "Transport",
     "ZenohSettings",
     "free_loopback_ports",
-    "declare_publisher",
     "loopback_endpoint",
-    "open_session",
     "stop_on_signals",
 ]

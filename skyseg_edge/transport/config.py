@@ -63,23 +63,30 @@ def free_loopback_ports(count: int) -> list[int]:
             sock.close()
 
 
+def _check_endpoint(endpoint: object) -> str:
+    if not isinstance(endpoint, str) or "/" not in endpoint:
+        raise ValueError(f"{endpoint!r} is not an endpoint like tcp/127.0.0.1:7447")
+    return endpoint
+
+
+def parse_endpoints(text: str) -> tuple[str, ...]:
+    """'tcp/10.0.0.1:7447, tcp/10.0.0.2:7447' -> the endpoints; ValueError on one that is not."""
+    return tuple(_check_endpoint(part.strip()) for part in text.split(",") if part.strip())
+
+
 def _endpoints(value: Sequence[str] | None, name: str) -> tuple[str, ...] | None:
     if value is None:
         return None
     if isinstance(value, str):
         raise TypeError(f"{name} must be a sequence of endpoints, not a string")
-    endpoints = tuple(value)
-    for endpoint in endpoints:
-        if not isinstance(endpoint, str) or "/" not in endpoint:
-            raise ValueError(f"{name}: {endpoint!r} is not an endpoint like tcp/127.0.0.1:7447")
-    return endpoints
+    try:
+        return tuple(_check_endpoint(endpoint) for endpoint in value)
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from None
 
 
 def _split_env(environ: Mapping[str, str], name: str) -> tuple[str, ...] | None:
-    value = environ.get(name, "").strip()
-    if not value:
-        return None
-    return tuple(part.strip() for part in value.split(",") if part.strip())
+    return parse_endpoints(environ.get(name, "")) or None
 
 
 def _read_config_file(path: str) -> zenoh.Config:

@@ -12,11 +12,13 @@ and closes the Transport on exit:
         while not stop.is_set():
             item = inbox.get(timeout=0.1)          # (queue.Empty handling left out)
             if isinstance(item, LivelinessEvent): ...
-            elif (envelope := t.decode(item, max_hw=...)) is not None: ...
+            elif (delivery := t.decode(item, max_hw=...)) is not None: ...   # delivery.message
             t.send_result(result, sent_device_ms=...)
 
-Every outgoing payload goes through `Transport._put` and every incoming sample through
-`Transport._on_sample`: the two places where a radio-link model can delay or drop messages.
+The emulated radio (`radio=`) is applied here on both sides, so the nodes never see it: every
+outgoing message is scheduled on this node's radio in `_send` and stamped with the device time
+its transmission starts; every message `decode` accepts is scheduled on the receiving side in the
+order the node takes it, and comes back as a `Delivery` with its device-clock delivery time.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ from skyseg_edge.protocol import (
 from skyseg_edge.transport import keys
 from skyseg_edge.transport.config import ZenohSettings
 from skyseg_edge.transport.counters import RECEIVED, SENT, ByteCounters
-from skyseg_edge.transport.inbox import Received
+from skyseg_edge.transport.inbox import Delivery, Received
 from skyseg_edge.transport.liveliness import AliveNodes
 
 log = logging.getLogger(__name__)
@@ -61,7 +63,7 @@ _MESSAGE_CLASS_OF_KIND: dict[str, type[Message]] = {
 _LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS})
 
 
-def open_session(settings: ZenohSettings) -> zenoh.Session:
+def _open_session(settings: ZenohSettings) -> zenoh.Session:
     """A Zenoh session for `settings`; raises ConnectionError if Zenoh refuses it."""
     config = settings.to_zenoh_config()
     try:
@@ -73,7 +75,7 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
         ) from None
 
 
-def declare_publisher(session: zenoh.Session, key: str, *, large: bool) -> zenoh.Publisher:
+def _declare_publisher(session: zenoh.Session, key: str, *, large: bool) -> zenoh.Publisher:
     """Large payloads BLOCK (DROP loses multi-fragment messages under load); small control
     messages DROP and go express (unbatched), so they never wait behind a large one."""
     if large:
@@ -100,7 +102,8 @@ class Transport:
     `node_name` the sender name in headers and link counters (default `leader` /
     `follower-<id>`). With a `radio` (the emulated link model), every message is scheduled on
     this node's radio before it goes out and stamped with the device time its transmission
-    starts. Thread-safe; close it (or use it as a context manager).
+    starts, and every message it decodes is delivered through the same radio (module
+    docstring). Thread-safe; close it (or use it as a context manager).
     """
 
     def __init__(
@@ -126,7 +129,7 @@ class Transport:
         self._subscribers: list[zenoh.Subscriber] = []
         self._token: zenoh.LivelinessToken | None = None
         self._closed = False
-        self._session = open_session(settings)
+        self._session = _open_session(settings)
         try:
             self._subscribers.append(
                 self._session.liveliness().declare_subscriber(
@@ -234,7 +237,7 @@ class Transport:
             publisher = self._publishers.get(key)
             if publisher is None:
                 large = keys.parse_key(key).kind in _LARGE_KINDS
-                publisher = declare_publisher(self._session, key, large=large)
+                publisher = _declare_publisher(self._session, key, large=large)
                 self._publishers[key] = publisher
             return publisher
 
@@ -268,9 +271,10 @@ class Transport:
         bn_fingerprint: str | None = None,
         bn_channels: int | None = None,
         max_hw: tuple[int, int] = DEFAULT_MAX_HW,
-    ) -> Envelope | None:
+    ) -> Delivery | None:
         """The checked message of `received` (see `protocol.decode` for the checks), counted as
-        received; None, counted as malformed and logged, if it is invalid."""
+        received and delivered through this node's radio; None, counted as malformed and
+        logged, if it is invalid."""
         parsed = keys.parse_key(received.key)
         try:
             envelope = decode(
@@ -296,7 +300,10 @@ class Transport:
             data_bytes=envelope.data_bytes,
             payload_bytes=envelope.payload_bytes,
         )
-        return envelope
+        delivery_ms = envelope.sent_device_ms
+        if self.radio is not None:
+            delivery_ms = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms).delivery_ms
+        return Delivery(envelope, received.received_wall_ns, delivery_ms)
 
     def _subscribe(self, key_expr: str, kind: str, inbox: queue.Queue) -> None:
         callback = functools.partial(self._on_sample, kind, inbox)

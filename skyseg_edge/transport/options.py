@@ -1,0 +1,66 @@
+"""The nodes' Zenoh options and the roles' default topology.
+
+Embedded default topology (no router): the leader listens on `tcp/127.0.0.1:7447`; followers
+listen on a free loopback port and connect to the leader; gossip scouting tells followers about
+each other, so BN statistics go follower to follower directly. Deployments override endpoints
+with `--listen` / `--connect`, a JSON5 file (`--zenoh-config`) or the SKYSEG_ZENOH_* variables
+(precedence: role defaults < config file < environment < command line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+from skyseg_edge.transport.config import ZenohSettings, free_loopback_ports, loopback_endpoint, parse_endpoints
+from skyseg_edge.transport.keys import FOLLOWER, LEADER
+
+#: Zenoh's conventional port, on loopback only.
+DEFAULT_LEADER_PORT = 7447
+
+
+def _endpoints_argument(text: str) -> tuple[str, ...]:
+    try:
+        return parse_endpoints(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("zenoh")
+    group.add_argument("--listen", type=_endpoints_argument, help="endpoints to listen on, comma-separated")
+    group.add_argument("--connect", type=_endpoints_argument, help="endpoints to connect to, comma-separated")
+    group.add_argument("--zenoh-config", help="a JSON5 Zenoh configuration file")
+    group.add_argument("--zenoh-mode", choices=["peer", "client", "router"], help="Zenoh mode (default peer)")
+
+
+def zenoh_settings(args: argparse.Namespace, role: str) -> ZenohSettings:
+    """The node's Zenoh settings: role defaults < config file < environment < command line.
+
+    The role defaults (module docstring) apply only where no config file decides."""
+    settings = ZenohSettings.from_env().with_overrides(
+        mode=args.zenoh_mode, listen=args.listen, connect=args.connect, config_file=args.zenoh_config,
+    )
+    if settings.config_file is not None:
+        return settings
+    leader_endpoint = (loopback_endpoint(DEFAULT_LEADER_PORT),)
+    if role == LEADER:
+        return dataclasses.replace(settings, listen=settings.listen if settings.listen is not None else leader_endpoint)
+    return dataclasses.replace(settings, connect=settings.connect if settings.connect is not None else leader_endpoint)
+
+
+class LocalSwarmEndpoints:
+    """The endpoints of a swarm of processes on this machine: the leader listens on a free
+    loopback port, the followers connect to it and listen on any free loopback port."""
+
+    def __init__(self) -> None:
+        self.leader_port = free_loopback_ports(1)[0]
+
+    def arguments(self, role: str) -> list[str]:
+        """The `--listen` / `--connect` options of a node of `role`."""
+        leader_endpoint = loopback_endpoint(self.leader_port)
+        if role == LEADER:
+            return ["--listen", leader_endpoint]
+        if role == FOLLOWER:
+            return ["--connect", leader_endpoint, "--listen", loopback_endpoint(0)]
+        raise ValueError(f"unknown role {role!r}")

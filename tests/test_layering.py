@@ -1,0 +1,92 @@
+"""The package's layers: which part of `skyseg_edge` may import which (docs/architecture.md).
+
+Every import of the package is read from the source (also those inside functions), so an arrow
+the table does not allow fails here before it becomes a cycle or a leak.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "skyseg_edge"
+
+#: Each part of the package and the parts it may import. Foundations first; the command line last.
+ALLOWED: dict[str, set[str]] = {
+    "atomic": set(),
+    "arguments": set(),
+    "progress": set(),
+    "provenance": set(),
+    "protocol": set(),
+    "data": {"atomic"},
+    "metrics": {"data"},
+    "models": {"atomic", "data"},
+    "adapt": {"models", "protocol"},
+    "selection": {"data"},
+    "fusion": set(),
+    "emulation": {"models", "protocol", "data", "atomic"},
+    "config": {"data", "fusion", "selection"},
+    "world": {"atomic", "config", "data"},
+    "pipeline": {"adapt", "config", "data", "fusion", "models", "selection"},
+    "transport": {"emulation", "protocol"},
+    "training": {"adapt", "atomic", "data", "metrics", "models", "progress", "provenance"},
+    "evaluation": {"config", "data", "emulation", "fusion", "metrics", "models", "pipeline", "progress",
+                   "provenance", "selection", "world", "atomic"},
+    "nodes": {"adapt", "atomic", "config", "data", "emulation", "metrics", "models", "pipeline", "progress",
+              "protocol", "transport", "world"},
+    "netns": {"atomic", "emulation", "protocol", "transport"},
+    "commands": {"arguments", "config", "data", "emulation", "evaluation", "models", "netns", "nodes", "pipeline",
+                 "progress", "protocol", "training", "transport", "world", "atomic", "provenance"},
+    "cli": {"arguments", "commands"},
+    "__main__": {"cli"},
+}
+#: Third-party packages only one part may import.
+CONFINED = {"zenoh": "transport"}
+
+
+def part_of(path: Path) -> str:
+    return path.relative_to(PACKAGE).with_suffix("").parts[0]
+
+
+def imports_of(path: Path) -> set[str]:
+    """Every module `path` imports, absolute names."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+    return names
+
+
+SOURCES = sorted(PACKAGE.rglob("*.py"))
+
+
+def test_every_part_of_the_package_has_a_row():
+    assert {part_of(path) for path in SOURCES} <= set(ALLOWED)
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_imports_follow_the_layers(path):
+    part = part_of(path)
+    forbidden = []
+    for name in sorted(imports_of(path)):
+        top, _, rest = name.partition(".")
+        if top == "skyseg_edge" and rest:
+            other = rest.split(".")[0]
+            if other != part and other not in ALLOWED[part]:
+                forbidden.append(name)
+        elif top in CONFINED and CONFINED[top] != part:
+            forbidden.append(name)
+        elif top in ("bench", "tests"):
+            forbidden.append(name)
+    assert not forbidden, f"{path.relative_to(PACKAGE)} ({part}) may not import {forbidden}"
+
+
+def test_the_rules_catch_a_forbidden_arrow(tmp_path):
+    """The walk sees imports inside functions too: the kind that hid the old cycle through cli."""
+    source = tmp_path / "runner.py"
+    source.write_text("def f():\n    from skyseg_edge.cli import build_parser\n    import zenoh\n")
+    assert {"skyseg_edge.cli", "zenoh"} <= imports_of(source)
