@@ -14,10 +14,11 @@ from pathlib import Path
 
 import pytest
 
+from skyseg_edge import health
 from skyseg_edge.cli import build_parser
-from skyseg_edge.deploy import health, router, runner, traffic
-from skyseg_edge.deploy.compose import ComposeError, host_value, read_compose, split_image
-from skyseg_edge.deploy.network import LinkCounters
+from skyseg_edge.netns import router, runner, traffic
+from skyseg_edge.netns.compose import ComposeError, host_value, read_compose, split_image
+from skyseg_edge.netns.network import LinkCounters
 from skyseg_edge.nodes.options import zenoh_settings
 from skyseg_edge.transport import ZenohSettings
 
@@ -235,7 +236,7 @@ def test_plan_maps_paths_appends_extra_args_and_drops_the_callers_skyseg_setting
     assert "SKYSEG_ZENOH_MODE" not in leader.environment and leader.environment["PYTHONUNBUFFERED"] == "1"
     assert plans["follower-3"].argv[-2:] == ("--follower-weights", "/w/f.pt")
     assert plans["follower-3"].report == str(tmp_path / "volumes" / "results" / "mission" / "follower-3.json")
-    assert plans["router"].argv[1:3] == ("-m", "skyseg_edge.deploy.router") and plans["router"].report is None
+    assert plans["router"].argv[1:3] == ("-m", "skyseg_edge.netns.router") and plans["router"].report is None
     assert plans["router"].argv[-1] == str(ROOT / "deploy" / "zenoh" / "router.json5")
     assert plans["follower-2"].member.rate_bit_s == 24_000_000 and plans["follower-1"].member.rate_bit_s == 10_000_000
     assert plans["leader"].member.rate_bit_s is None

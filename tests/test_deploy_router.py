@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from skyseg_edge.deploy import router
+from skyseg_edge.netns import router
 from skyseg_edge.transport import LivelinessEvent, Transport, ZenohSettings, free_loopback_ports, loopback_endpoint
 
 SWARM = "skyseg-router-test"
@@ -20,7 +20,7 @@ TIMEOUT_S = 15.0
 @pytest.fixture
 def router_process():
     endpoint = loopback_endpoint(free_loopback_ports(1)[0])
-    process = subprocess.Popen([sys.executable, "-m", "skyseg_edge.deploy.router", "--listen", endpoint,
+    process = subprocess.Popen([sys.executable, "-m", "skyseg_edge.netns.router", "--listen", endpoint,
                                 "--no-multicast-scouting"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         line = process.stdout.readline()
@@ -71,6 +71,6 @@ def test_router_settings_force_router_mode_and_take_zenohds_options(tmp_path):
 
 
 def test_router_reports_a_bad_config_file(tmp_path):
-    completed = subprocess.run([sys.executable, "-m", "skyseg_edge.deploy.router", "-c", str(tmp_path / "none.json5")],
+    completed = subprocess.run([sys.executable, "-m", "skyseg_edge.netns.router", "-c", str(tmp_path / "none.json5")],
                                capture_output=True, text=True, timeout=30)
     assert completed.returncode == 1 and "cannot read Zenoh config file" in completed.stderr

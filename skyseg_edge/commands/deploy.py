@@ -60,8 +60,8 @@ def run(args: argparse.Namespace) -> int:
         return _health(args)
     from pathlib import Path
 
-    from skyseg_edge.deploy import runner
-    from skyseg_edge.deploy.compose import ComposeError
+    from skyseg_edge.netns import runner
+    from skyseg_edge.netns.compose import ComposeError
 
     try:
         if args.netns_action == "up":
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _health(args: argparse.Namespace) -> int:
-    from skyseg_edge.deploy import health
+    from skyseg_edge import health
 
     endpoints = args.endpoint or health.listen_endpoints()
     problems = health.check(endpoints)

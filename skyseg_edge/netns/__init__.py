@@ -1,8 +1,7 @@
-"""Deployment: the compose swarm reproduced in network namespaces, and the container health check.
+"""The docker-compose swarm run in network namespaces, without a container engine.
 
 One module per concern: `compose` (reading docker-compose.yml), `network` (namespaces, veth
 pairs, bridge, tbf, kernel counters), `processes` (starting and stopping service processes in
 namespaces), `router` (the zenohd stand-in), `traffic` (kernel against node byte counters),
-`runner` (`up` / `down` and the run folder), `health` (the container health check).
-docs/deployment.md describes the whole.
+`runner` (`up` / `down` and the run folder). docs/deployment.md describes the whole.
 """

@@ -3,8 +3,8 @@
 The namespace runner starts it for a compose service whose image is `eclipse/zenoh`, with that
 service's command, so it takes the zenohd options a compose file uses:
 
-    python -m skyseg_edge.deploy.router --config deploy/zenoh/router.json5
-    python -m skyseg_edge.deploy.router --listen tcp/10.77.0.10:7447 --no-multicast-scouting
+    python -m skyseg_edge.netns.router --config deploy/zenoh/router.json5
+    python -m skyseg_edge.netns.router --listen tcp/10.77.0.10:7447 --no-multicast-scouting
 
 It is the same Zenoh release as zenohd (the eclipse-zenoh package is pinned to the image's tag),
 without zenohd's plugins and admin space, which the swarm does not use. Multicast scouting and
@@ -22,7 +22,7 @@ from skyseg_edge.transport import ZenohSettings, open_session, stop_on_signals
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m skyseg_edge.deploy.router",
+    parser = argparse.ArgumentParser(prog="python -m skyseg_edge.netns.router",
                                      description="a Zenoh router for the namespace swarm (zenohd's options)")
     parser.add_argument("-c", "--config", help="a JSON5 Zenoh configuration file")
     parser.add_argument("-l", "--listen", action="append", metavar="ENDPOINT",

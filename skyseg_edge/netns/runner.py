@@ -4,7 +4,7 @@
 - namespace `<prefix>-<service>` (prefix `skd-<pid of up>`) with the service's `ipv4_address`
   on one bridge (`network.SwarmNetwork`), optionally tbf-shaped;
 - command: a `skyseg-edge` image's command runs as `python -m skyseg_edge COMMAND...`, an
-  `eclipse/zenoh` service's as `python -m skyseg_edge.deploy.router COMMAND...`; extra
+  `eclipse/zenoh` service's as `python -m skyseg_edge.netns.router COMMAND...`; extra
   arguments given to the runner are appended (the last value of an option wins);
 - environment: the runner's own without `SKYSEG_*` variables (a container starts without the
   host's settings), `PYTHONUNBUFFERED=1`, then the service's `env_file` and `environment`;
@@ -40,9 +40,9 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from skyseg_edge.deploy import processes, traffic
-from skyseg_edge.deploy.compose import ComposeFile, Service, host_value, read_compose
-from skyseg_edge.deploy.network import Member, SwarmNetwork
+from skyseg_edge.netns import processes, traffic
+from skyseg_edge.netns.compose import ComposeFile, Service, host_value, read_compose
+from skyseg_edge.netns.network import Member, SwarmNetwork
 from skyseg_edge.emulation.kernel_check import list_namespaces, netns_unavailable_reason
 from skyseg_edge.emulation.link import parse_link_profile
 
@@ -109,7 +109,7 @@ def check_command(service: Service, arguments: list[str]) -> argparse.Namespace:
     """The service's arguments parsed as its image would: the stand-in's options for the
     router, the `skyseg-edge` CLI for the others (nothing runs)."""
     if service.is_router:
-        from skyseg_edge.deploy.router import build_parser as router_parser
+        from skyseg_edge.netns.router import build_parser as router_parser
 
         return _parse_strictly(router_parser(), arguments, service.name)
     from skyseg_edge.cli import build_parser
@@ -148,7 +148,7 @@ def plan_services(compose: ComposeFile, run_dir: Path, *, extra_args: Sequence[s
         added = [part for item in extra.get(service.name, ()) for part in shlex.split(item)]
         arguments = [host_value(part, service, volumes_dir) for part in (*service.command, *added)]
         args = check_command(service, arguments)
-        module = "skyseg_edge.deploy.router" if service.is_router else "skyseg_edge"
+        module = "skyseg_edge.netns.router" if service.is_router else "skyseg_edge"
         environment = {**base_environment(),
                        **{key: host_value(value, service, volumes_dir) for key, value in service.environment.items()}}
         rate = _rate_bit_s(service.name, rates[service.name]) if service.name in rates else None

@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from skyseg_edge.deploy.network import LinkCounters
+from skyseg_edge.netns.network import LinkCounters
 
 #: A link with less payload than this carries control traffic only.
 DATA_LINK_MIN_BYTES = 100_000
