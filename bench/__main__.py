@@ -1,7 +1,7 @@
 """python -m bench SUITE [options]: measure the runtime; JSON, Markdown and PNG plots.
 
-Suites: volume, latency, scaling, overhead, transport, models, algorithms, and `all` (every suite in that
-order). Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
+Suites: volume, latency, scaling, overhead, transport, models, algorithms, and `all` (these seven, the
+runtime's, in that order); kernel (the link model against a tbf-shaped veth pair, root). Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
 PNG plots beside it, its swarm runs under bench/results/runs/TIMESTAMP/, and prints Markdown
 tables. Exit status 1 if a suite failed or a figure that must be exact was not.
 
@@ -19,10 +19,12 @@ import signal
 import sys
 from pathlib import Path
 
-from bench import algorithms, latency, models, overhead, scaling, transport, volume
+from bench import algorithms, kernel, latency, models, overhead, scaling, transport, volume
 from bench.harness import RESULTS_DIR, BenchError, Options, run_suite
 
-SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms)}
+#: What `all` runs: the runtime's suites, in this order.
+ALL = tuple(suite.NAME for suite in (volume, latency, scaling, overhead, transport, models, algorithms))
+SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms, kernel)}
 
 
 def follower_counts(text: str) -> tuple[int, ...]:
@@ -78,7 +80,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--followers", type=follower_counts,
                    help="follower counts, e.g. 1,3,5 or 1-8 (default: the suite's)")
     p.add_argument("--link", dest="links", action="append", type=link_profile, metavar="PROFILE",
-                   help="link profile for latency and scaling; repeat for several (default: the suite's)")
+                   help="link profile for latency, scaling and kernel; repeat for several (default: the suite's)")
     p.add_argument("--leader-weights", default="", help="leader checkpoint (default: the shipped one)")
     p.add_argument("--follower-weights", default="", help="follower checkpoint (default: the shipped one)")
     p.add_argument("--threads", type=positive, default=2, help="torch threads of the models suite (default 2)")
@@ -94,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
                       warmup_frames=args.warmup_frames, followers=args.followers,
                       links=tuple(args.links) if args.links else None, leader_weights=args.leader_weights,
                       follower_weights=args.follower_weights, threads=args.threads)
-    names = list(SUITES) if args.suite == "all" else [args.suite]
+    names = list(ALL) if args.suite == "all" else [args.suite]
     failed = []
     for name in names:
         try:

@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 
 from skyseg_edge.netns import runner
+from skyseg_edge.netns.namespaces import list_namespaces, netns_unavailable_reason
 from skyseg_edge.netns.network import Member, SwarmNetwork
-from skyseg_edge.emulation.kernel_check import list_namespaces, netns_unavailable_reason
 from swarm_support import TEST_FRAMES, processes_mentioning, random_weights, skyseg, wait_for
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow]

@@ -9,7 +9,8 @@ model (`LinkModel`, `--link`), and a received message moves it to the message's 
   `calibrate` the command that counts them and reports the errors against the paper.
 - `clock`: `DeviceClock`, `StageTime`, `FrameTimes`, pacing.
 - `link`: link profiles, their parser and the per-message scheduler; `shaper` delivers messages
-  at the modelled time in wall time; `kernel_check` compares the model with a tbf-shaped link.
+  at the modelled time in wall time (`python -m bench kernel` compares the model with a
+  tbf-shaped link).
 - `frame`: a frame's device-clock critical path, and a model-only prediction of one frame.
 - `throttle`: torch threads, core pinning, spreading processes over cores.
 - `options`: the command-line options.

@@ -12,17 +12,23 @@ can leave. A member's link can be shaped with tbf at a rate, in both directions 
 for what it sends, on its bridge port for what it receives). `counters()` reads the kernel's
 byte and packet counters of every member's eth0: tx is what the service sent.
 
-The namespace helpers are the emulation kernel check's (`emulation.kernel_check`).
+It is built with the helpers of `netns.namespaces`.
 """
 
 from __future__ import annotations
 
 import json
-import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from skyseg_edge.emulation import kernel_check
+from skyseg_edge.netns.namespaces import (
+    add_namespace,
+    add_tbf,
+    add_veth_pair,
+    configure_interface,
+    remove_namespaces,
+    run_ip,
+)
 
 #: The service's end of its veth pair, as in a container.
 SERVICE_DEVICE = "eth0"
@@ -46,14 +52,6 @@ class LinkCounters:
     rx_packets: int
     tx_bytes: int
     tx_packets: int
-
-
-def _ip(*arguments: str) -> str:
-    command = ("ip", *arguments)
-    completed = subprocess.run(command, capture_output=True, text=True, check=False)
-    if completed.returncode != 0:
-        raise RuntimeError(f"{' '.join(command)} failed: {completed.stderr.strip()}")
-    return completed.stdout
 
 
 class SwarmNetwork:
@@ -84,24 +82,24 @@ class SwarmNetwork:
 
     def _create(self) -> None:
         hub = self.network_namespace
-        _ip("netns", "add", hub)
-        _ip("-n", hub, "link", "add", BRIDGE, "type", "bridge")
-        _ip("-n", hub, "link", "set", BRIDGE, "up")
+        add_namespace(hub)
+        run_ip("-n", hub, "link", "add", BRIDGE, "type", "bridge")
+        run_ip("-n", hub, "link", "set", BRIDGE, "up")
         for index, member in enumerate(self.members):
             namespace, port = self.namespace(member.service), f"port{index}"
-            _ip("netns", "add", namespace)
-            kernel_check.add_veth_pair(namespace, SERVICE_DEVICE, hub, port)
-            _ip("-n", hub, "link", "set", port, "master", BRIDGE, "up")
-            kernel_check.configure_interface(namespace, SERVICE_DEVICE, member.address)
+            add_namespace(namespace)
+            add_veth_pair(namespace, SERVICE_DEVICE, hub, port)
+            run_ip("-n", hub, "link", "set", port, "master", BRIDGE, "up")
+            configure_interface(namespace, SERVICE_DEVICE, member.address)
             if member.rate_bit_s is not None:
-                kernel_check.add_tbf(namespace, SERVICE_DEVICE, member.rate_bit_s)
-                kernel_check.add_tbf(hub, port, member.rate_bit_s)
+                add_tbf(namespace, SERVICE_DEVICE, member.rate_bit_s)
+                add_tbf(hub, port, member.rate_bit_s)
 
     def counters(self) -> dict[str, LinkCounters]:
         """The kernel counters of every member's eth0, by service."""
         result = {}
         for member in self.members:
-            (link,) = json.loads(_ip("-j", "-s", "-n", self.namespace(member.service), "link", "show",
+            (link,) = json.loads(run_ip("-j", "-s", "-n", self.namespace(member.service), "link", "show",
                                      "dev", SERVICE_DEVICE))
             stats = link["stats64"]
             result[member.service] = LinkCounters(stats["rx"]["bytes"], stats["rx"]["packets"],
@@ -110,4 +108,4 @@ class SwarmNetwork:
 
     def remove(self) -> None:
         """Delete the namespaces (veth pairs and bridge go with them); missing ones are ignored."""
-        kernel_check.remove_namespaces(self.namespaces)
+        remove_namespaces(self.namespaces)

@@ -42,8 +42,8 @@ from pathlib import Path
 
 from skyseg_edge.netns import processes, traffic
 from skyseg_edge.netns.compose import ComposeFile, Service, host_value, read_compose
+from skyseg_edge.netns.namespaces import list_namespaces, netns_unavailable_reason
 from skyseg_edge.netns.network import Member, SwarmNetwork
-from skyseg_edge.emulation.kernel_check import list_namespaces, netns_unavailable_reason
 from skyseg_edge.emulation.link import parse_link_profile
 
 NAMESPACE_PREFIX = "skd-"

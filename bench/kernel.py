@@ -1,4 +1,4 @@
-"""Check the link model against the kernel: TCP through a veth pair shaped with `tbf`.
+"""The link model against the kernel: TCP through a veth pair shaped with `tbf`.
 
 Two network namespaces joined by a veth pair; the sender's end has a `tbf` qdisc at the link rate.
 A sender process in one namespace writes a planned sequence of messages (result-sized and
@@ -9,10 +9,12 @@ link (`Sharing.LINK`) of the same goodput; `run_kernel_check` returns both.
 `tbf` counts every frame's Ethernet, IP and TCP headers, the model only payload bytes, so the
 qdisc is set to the goodput times WIRE_BYTES_PER_SEGMENT / TCP_PAYLOAD_BYTES_PER_SEGMENT.
 
-    python -m skyseg_edge.emulation.kernel_check --rate 24mbit
+    python -m bench kernel                        # 24, 12 and 100 Mbit/s (--quick: 24 only)
+    python -m bench kernel --link rate=24mbit     # the goodputs of the --link profiles
 
 needs root and `ip`/`tc`; it creates and always removes its own namespaces and sends nothing
-outside them. (The `--serve` and `--send` roles are the two processes it starts.)
+outside them. The receiver and the sender are `python -m bench.kernel --serve ...` and
+`python -m bench.kernel --send ...`, started inside the namespaces; they are not for use by hand.
 """
 
 from __future__ import annotations
@@ -21,26 +23,35 @@ import argparse
 import itertools
 import json
 import os
-import shutil
 import socket
 import struct
 import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
+from bench.harness import REPO_ROOT, BenchError, Options
 from skyseg_edge.emulation.frame import SDD_BNSTATS_BYTES_PER_PEER, SDD_RESULT_BYTES
 from skyseg_edge.emulation.link import LinkModel, LinkProfile, Sharing, parse_link_profile
+from skyseg_edge.netns.namespaces import (
+    TBF_BURST_BYTES,
+    add_namespace,
+    add_tbf,
+    add_veth_pair,
+    configure_interface,
+    list_namespaces,
+    netns_unavailable_reason,
+    remove_namespaces,
+)
+
+NAME = "kernel"
+TITLE = "Kernel check: the link model against TCP through a tbf-shaped veth pair"
 
 #: TCP payload per full segment: MTU 1500 minus IPv4 (20), TCP (20) and timestamp option (12) headers.
 TCP_PAYLOAD_BYTES_PER_SEGMENT = 1448
 #: What tbf counts for that segment on a veth: the 1500-byte IP packet plus the 14-byte Ethernet header.
 WIRE_BYTES_PER_SEGMENT = 1514
-#: Bucket depth: a few segments, so that an idle link sends little ahead of its rate.
-TBF_BURST_BYTES = 5000
-#: Queue limit: larger than the whole sequence, so tbf delays and never drops.
-TBF_LIMIT_BYTES = 8_000_000
 #: Length prefix of each message on the wire (network-order uint32).
 FRAME_HEADER = struct.Struct("!I")
 
@@ -48,6 +59,9 @@ NAMESPACE_PREFIX = "sks-"
 _SUBNET = ("10.254.0.1", "10.254.0.2", 30)
 _PORT = 47001
 _pair_numbers = itertools.count()
+
+#: The goodputs checked by default (the first alone with --quick).
+DEFAULT_LINKS = ("rate=24mbit", "rate=12mbit", "rate=100mbit")
 
 
 @dataclass(frozen=True)
@@ -99,61 +113,29 @@ class KernelCheckResult:
     def total_error(self) -> float:
         return self.modelled_total_ms / self.measured_total_ms - 1.0
 
+    def to_json(self) -> dict:
+        return {
+            "goodput_bit_s": self.goodput_bit_s,
+            "tbf_rate_bit_s": self.tbf_rate_bit_s,
+            "tbf_burst_bytes": TBF_BURST_BYTES,
+            "messages": [{**asdict(m), "transit_error": m.transit_error} for m in self.messages],
+            "modelled_total_ms": self.modelled_total_ms,
+            "measured_total_ms": self.measured_total_ms,
+            "total_error": self.total_error,
+        }
 
-def netns_unavailable_reason(purpose: str = "the kernel check") -> str | None:
-    """Why `purpose` (network namespaces, veth pairs and tc) cannot run here, or None."""
-    if os.geteuid() != 0:
-        return f"{purpose} needs root (network namespaces and tc)"
-    missing = [tool for tool in ("ip", "tc") if shutil.which(tool) is None]
-    if missing:
-        return f"{purpose} needs {' and '.join(missing)} (iproute2)"
-    return None
-
-
-def _run(*command: str) -> None:
-    completed = subprocess.run(command, capture_output=True, text=True, check=False)
-    if completed.returncode != 0:
-        raise RuntimeError(f"{' '.join(command)} failed: {completed.stderr.strip()}")
-
-
-def list_namespaces(prefix: str) -> list[str]:
-    """Names of the network namespaces that start with `prefix`."""
-    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=False).stdout
-    return [line.split()[0] for line in listed.splitlines() if line.startswith(prefix)]
+    @classmethod
+    def from_json(cls, value: dict) -> KernelCheckResult:
+        messages = tuple(
+            MessageTiming(m["nbytes"], m["send_ms"], m["modelled_delivery_ms"], m["measured_delivery_ms"])
+            for m in value["messages"]
+        )
+        return cls(value["goodput_bit_s"], value["tbf_rate_bit_s"], messages)
 
 
 def list_own_namespaces() -> list[str]:
     """Namespaces left by this process (names start with the prefix and this pid)."""
     return list_namespaces(f"{NAMESPACE_PREFIX}{os.getpid()}-")
-
-
-def remove_namespaces(names: Sequence[str]) -> None:
-    """Delete namespaces (their veth ends go with them); missing ones are ignored."""
-    for name in names:
-        subprocess.run(["ip", "netns", "delete", name], capture_output=True, check=False)
-
-
-def add_veth_pair(namespace_a: str, device_a: str, namespace_b: str, device_b: str) -> None:
-    """A veth pair with end `device_a` in `namespace_a` and end `device_b` in `namespace_b`."""
-    _run(
-        "ip", "link", "add", device_a, "netns", namespace_a, "type", "veth",
-        "peer", "name", device_b, "netns", namespace_b,
-    )  # fmt: skip
-
-
-def configure_interface(namespace: str, device: str, address_cidr: str) -> None:
-    """Give `device` in `namespace` the address `address_cidr` (e.g. 10.0.0.2/24); bring it and lo up."""
-    _run("ip", "-n", namespace, "addr", "add", address_cidr, "dev", device)
-    _run("ip", "-n", namespace, "link", "set", device, "up")
-    _run("ip", "-n", namespace, "link", "set", "lo", "up")
-
-
-def add_tbf(namespace: str, device: str, rate_bit_s: int) -> None:
-    """Shape what `device` (in `namespace`) sends with tbf at `rate_bit_s`; the queue delays, never drops."""
-    _run(
-        "ip", "netns", "exec", namespace, "tc", "qdisc", "add", "dev", device, "root", "tbf",
-        "rate", f"{rate_bit_s}bit", "burst", str(TBF_BURST_BYTES), "limit", str(TBF_LIMIT_BYTES),
-    )  # fmt: skip
 
 
 class ShapedVethPair:
@@ -182,8 +164,8 @@ class ShapedVethPair:
 
     def _create(self) -> None:
         sender_ip, receiver_ip, prefix = _SUBNET
-        _run("ip", "netns", "add", self.sender_ns)
-        _run("ip", "netns", "add", self.receiver_ns)
+        add_namespace(self.sender_ns)
+        add_namespace(self.receiver_ns)
         add_veth_pair(self.sender_ns, self._sender_dev, self.receiver_ns, self._receiver_dev)
         ends = ((self.sender_ns, self._sender_dev, sender_ip), (self.receiver_ns, self._receiver_dev, receiver_ip))
         for ns, dev, address in ends:
@@ -194,7 +176,8 @@ class ShapedVethPair:
         remove_namespaces([self.sender_ns, self.receiver_ns])
 
     def python_in(self, ns: str, *arguments: str) -> list[str]:
-        return ["ip", "netns", "exec", ns, sys.executable, "-m", "skyseg_edge.emulation.kernel_check", *arguments]
+        """This module's command line `arguments` (a role), run inside namespace `ns`."""
+        return ["ip", "netns", "exec", ns, sys.executable, "-m", "bench.kernel", *arguments]
 
 
 def modelled_deliveries_ms(goodput_bit_s: float, sequence: Sequence[PlannedMessage]) -> list[float]:
@@ -217,6 +200,7 @@ def run_kernel_check(
             pair.python_in(pair.receiver_ns, "--serve", pair.receiver_address, str(len(sequence))),
             stdout=subprocess.PIPE,
             text=True,
+            cwd=REPO_ROOT,
         )
         try:
             if receiver.stdout is None or receiver.stdout.readline().strip() != "ready":
@@ -227,6 +211,7 @@ def run_kernel_check(
                 text=True,
                 timeout=timeout_s,
                 check=True,
+                cwd=REPO_ROOT,
             )
             received_s = json.loads(receiver.communicate(timeout=timeout_s)[0])
         finally:
@@ -282,6 +267,22 @@ def _send(address: str, plan_json: str) -> None:
     print(json.dumps({"started_s": started_s}), flush=True)
 
 
+def link_goodput_bit_s(text: str) -> float:
+    """The goodput of a --link profile; BenchError if the profile models more than a rate."""
+    profile = parse_link_profile(text)
+    if profile.latency_ms or profile.jitter_ms or profile.loss or profile.rate_bit_s == float("inf"):
+        raise BenchError(f"--link {text}: the kernel check shapes a finite rate only (no latency, jitter or loss)")
+    return profile.rate_bit_s
+
+
+def measure(options: Options) -> dict:
+    reason = netns_unavailable_reason("the kernel check")
+    if reason:
+        raise BenchError(reason)
+    links = options.pick("links", DEFAULT_LINKS, DEFAULT_LINKS[:1])
+    return {"checks": [run_kernel_check(link_goodput_bit_s(link)).to_json() for link in links]}
+
+
 def format_result(result: KernelCheckResult) -> str:
     lines = [
         f"goodput {result.goodput_bit_s / 1e6:g} Mbit/s, "
@@ -301,24 +302,21 @@ def format_result(result: KernelCheckResult) -> str:
     return "\n".join(lines)
 
 
+def markdown(result: dict) -> str:
+    return "\n\n".join(format_result(KernelCheckResult.from_json(check)) for check in result["checks"])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m skyseg_edge.emulation.kernel_check", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    parser.add_argument("--rate", default="24mbit", help="link goodput, e.g. 24mbit (default)")
-    parser.add_argument("--serve", nargs=2, metavar=("ADDRESS", "COUNT"), help=argparse.SUPPRESS)
-    parser.add_argument("--send", nargs=2, metavar=("ADDRESS", "PLAN"), help=argparse.SUPPRESS)
+    """The two roles started inside the namespaces."""
+    parser = argparse.ArgumentParser(prog="python -m bench.kernel", description="a role of `python -m bench kernel`")
+    roles = parser.add_mutually_exclusive_group(required=True)
+    roles.add_argument("--serve", nargs=2, metavar=("ADDRESS", "COUNT"), help="receive COUNT messages")
+    roles.add_argument("--send", nargs=2, metavar=("ADDRESS", "PLAN"), help="send the planned messages")
     args = parser.parse_args(argv)
     if args.serve:
         _serve(args.serve[0], int(args.serve[1]))
-        return 0
-    if args.send:
+    else:
         _send(*args.send)
-        return 0
-    reason = netns_unavailable_reason()
-    if reason:
-        print(reason, file=sys.stderr)
-        return 1
-    print(format_result(run_kernel_check(parse_link_profile(f"rate={args.rate}").rate_bit_s)))
     return 0
 
 
