@@ -2,7 +2,8 @@
 
 Each subcommand lives in its own module under `skyseg_edge.commands` and exposes `HELP` (one
 line), `add_arguments(parser)` and `run(args) -> int`. Heavy imports (torch, zenoh) happen inside
-`run`, so `skyseg-edge --help` stays fast.
+`run`, so `skyseg-edge --help` stays fast. `args._parser` is this whole parser, for a command
+that checks other command lines (`deploy netns up` checks every service's).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "train": "train",
     "eval": "eval",
     "deploy": "deploy",
+    "router": "router",
 }
 
 
@@ -47,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
         module.add_arguments(sub)
         sub.set_defaults(_run=module.run)
+    parser.set_defaults(_parser=parser)
     return parser
 
 

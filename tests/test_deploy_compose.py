@@ -16,7 +16,7 @@ import pytest
 
 from skyseg_edge import health
 from skyseg_edge.cli import build_parser
-from skyseg_edge.netns import router, runner, traffic
+from skyseg_edge.netns import runner, traffic
 from skyseg_edge.netns.compose import ComposeError, host_value, read_compose, split_image
 from skyseg_edge.netns.network import LinkCounters
 from skyseg_edge.nodes.options import zenoh_settings
@@ -56,7 +56,7 @@ def test_every_service_command_is_accepted_by_its_parser(compose):
         args = parser.parse_args(list(service.command))
         commands[service.name] = args
         assert service.repository == "skyseg-edge"
-    router.build_parser().parse_args(list(compose.service("router").command))
+    assert parser.parse_args(["router", *compose.service("router").command]).command == "router"
     assert commands["leader"].command == "leader"
     followers = {name: args for name, args in commands.items() if name != "leader"}
     assert all(args.command == "follower" for args in followers.values())
@@ -69,14 +69,14 @@ def test_every_service_command_is_accepted_by_its_parser(compose):
 
 
 def test_runner_checks_every_command_with_the_cli(compose, tmp_path):
-    plans = runner.plan_services(compose, tmp_path)
+    plans = runner.plan_services(compose, tmp_path, build_parser())
     assert [plan.member.service for plan in plans] == list(compose.names)
 
 
 def test_every_uav_listens_on_its_own_address_and_connects_to_the_router(compose, monkeypatch):
     router_service = compose.service("router")
     router_endpoint = f"tcp/{router_service.address}:{ZENOH_PORT}"
-    router_config = host_value(router.build_parser().parse_args(list(router_service.command)).config,
+    router_config = host_value(build_parser().parse_args(["router", *router_service.command]).config,
                                router_service, Path("/unused"))
     router_zenoh = json.loads(str(ZenohSettings(config_file=router_config, allow_multicast=True).to_zenoh_config()))
     assert router_zenoh["mode"] == "router"
@@ -226,7 +226,7 @@ def test_plan_maps_paths_appends_extra_args_and_drops_the_callers_skyseg_setting
     extra = ["leader=--frames 2", "follower-*=--follower-weights /w/f.pt", "leader=--no-pictures"]
     shape = ["follower-*=10mbit", "follower-2=24mbit"]
     plans = {plan.member.service: plan
-             for plan in runner.plan_services(compose, tmp_path, extra_args=extra, shape=shape)}
+             for plan in runner.plan_services(compose, tmp_path, build_parser(), extra_args=extra, shape=shape)}
     leader = plans["leader"]
     assert leader.argv[1:4] == ("-m", "skyseg_edge", "leader")
     assert leader.argv[-3:] == ("--frames", "2", "--no-pictures")
@@ -236,7 +236,7 @@ def test_plan_maps_paths_appends_extra_args_and_drops_the_callers_skyseg_setting
     assert "SKYSEG_ZENOH_MODE" not in leader.environment and leader.environment["PYTHONUNBUFFERED"] == "1"
     assert plans["follower-3"].argv[-2:] == ("--follower-weights", "/w/f.pt")
     assert plans["follower-3"].report == str(tmp_path / "volumes" / "results" / "mission" / "follower-3.json")
-    assert plans["router"].argv[1:3] == ("-m", "skyseg_edge.netns.router") and plans["router"].report is None
+    assert plans["router"].argv[1:4] == ("-m", "skyseg_edge", "router") and plans["router"].report is None
     assert plans["router"].argv[-1] == str(ROOT / "deploy" / "zenoh" / "router.json5")
     assert plans["follower-2"].member.rate_bit_s == 24_000_000 and plans["follower-1"].member.rate_bit_s == 10_000_000
     assert plans["leader"].member.rate_bit_s is None
@@ -245,13 +245,13 @@ def test_plan_maps_paths_appends_extra_args_and_drops_the_callers_skyseg_setting
 
 def test_plan_rejects_bad_extra_args_patterns_and_rates(compose, tmp_path):
     with pytest.raises(runner.DeployError, match=r"service leader: command .* is rejected: .*invalid int value"):
-        runner.plan_services(compose, tmp_path, extra_args=["leader=--frames many"])
+        runner.plan_services(compose, tmp_path, build_parser(), extra_args=["leader=--frames many"])
     with pytest.raises(runner.DeployError, match="no service matches 'drone-\\*'"):
         runner.parse_assignments(["drone-*=--frames 2"], "--extra-args", compose)
     with pytest.raises(runner.DeployError, match="expected SERVICE=VALUE"):
         runner.parse_assignments(["--frames 2"], "--extra-args", compose)
     with pytest.raises(runner.DeployError, match="--shape leader=fast"):
-        runner.plan_services(compose, tmp_path, shape=["leader=fast"])
+        runner.plan_services(compose, tmp_path, build_parser(), shape=["leader=fast"])
 
 
 # -- health check -------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from skyseg_edge.cli import build_parser
 from skyseg_edge.netns import runner
 from skyseg_edge.netns.namespaces import list_namespaces, netns_unavailable_reason
 from skyseg_edge.netns.network import Member, SwarmNetwork
@@ -167,7 +168,7 @@ def test_ctrl_c_on_up_tears_everything_down(tmp_path, weights):
 def test_a_second_up_in_the_same_run_folder_is_refused(tmp_path):
     (tmp_path / runner.STATE_FILE).write_text("{}")
     with pytest.raises(runner.DeployError, match="holds a deployment that is up"):
-        runner.up(COMPOSE, tmp_path, log=lambda _line: None)
+        runner.up(COMPOSE, tmp_path, build_parser(), log=lambda _line: None)
 
 
 def test_a_bad_compose_file_is_reported_before_anything_is_made(tmp_path):

@@ -1,4 +1,4 @@
-"""The zenohd stand-in on loopback: peers that only know the router find each other through it."""
+"""`skyseg-edge router` on loopback: peers that only know the router find each other through it."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import time
 
 import pytest
 
-from skyseg_edge.netns import router
+from skyseg_edge.cli import build_parser
+from skyseg_edge.commands.router import router_settings
 from skyseg_edge.transport import LivelinessEvent, Transport, ZenohSettings, free_loopback_ports, loopback_endpoint
 
 SWARM = "skyseg-router-test"
@@ -20,7 +21,7 @@ TIMEOUT_S = 15.0
 @pytest.fixture
 def router_process():
     endpoint = loopback_endpoint(free_loopback_ports(1)[0])
-    process = subprocess.Popen([sys.executable, "-m", "skyseg_edge.netns.router", "--listen", endpoint,
+    process = subprocess.Popen([sys.executable, "-m", "skyseg_edge", "router", "--listen", endpoint,
                                 "--no-multicast-scouting"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         line = process.stdout.readline()
@@ -64,13 +65,13 @@ def test_peers_that_only_know_the_router_see_each_other_and_the_router_stops_on_
 def test_router_settings_force_router_mode_and_take_zenohds_options(tmp_path):
     config = tmp_path / "router.json5"
     config.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7447"] } }')
-    args = router.build_parser().parse_args(["-c", str(config), "-e", "tcp/127.0.0.1:7448"])
-    settings = router.router_settings(args)
+    args = build_parser().parse_args(["router", "-c", str(config), "-e", "tcp/127.0.0.1:7448"])
+    settings = router_settings(args)
     assert settings.mode == "router" and settings.connect == ("tcp/127.0.0.1:7448",) and settings.listen is None
     assert settings.to_zenoh_config().get_json("listen/endpoints") == '["tcp/127.0.0.1:7447"]'
 
 
 def test_router_reports_a_bad_config_file(tmp_path):
-    completed = subprocess.run([sys.executable, "-m", "skyseg_edge.netns.router", "-c", str(tmp_path / "none.json5")],
+    completed = subprocess.run([sys.executable, "-m", "skyseg_edge", "router", "-c", str(tmp_path / "none.json5")],
                                capture_output=True, text=True, timeout=30)
     assert completed.returncode == 1 and "cannot read Zenoh config file" in completed.stderr

@@ -1,7 +1,7 @@
 """Deployment tools: the compose swarm in network namespaces, and the container health check.
 
   skyseg-edge deploy netns up     run deploy/docker-compose.yml's services as processes, one
-                                  network namespace each on one bridge, a Python Zenoh router
+                                  network namespace each on one bridge, `skyseg-edge router`
                                   for the eclipse/zenoh service; waits for the first service to
                                   exit (the leader, when its mission is done), then tears down
   skyseg-edge deploy netns up -d  start and return; `down` stops
@@ -65,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         if args.netns_action == "up":
-            return runner.up(Path(args.file), Path(args.run_dir), extra_args=args.extra_args, shape=args.shape,
-                             detach=args.detach, exit_code_from=args.exit_code_from)
+            return runner.up(Path(args.file), Path(args.run_dir), args._parser, extra_args=args.extra_args,
+                             shape=args.shape, detach=args.detach, exit_code_from=args.exit_code_from)
         return runner.down(Path(args.run_dir))
     except (ComposeError, runner.DeployError) as error:
         print(f"error: {error}", file=sys.stderr)

@@ -2,6 +2,6 @@
 
 One module per concern: `compose` (reading docker-compose.yml), `network` (namespaces, veth
 pairs, bridge, tbf, kernel counters), `processes` (starting and stopping service processes in
-namespaces), `router` (the zenohd stand-in), `traffic` (kernel against node byte counters),
-`runner` (`up` / `down` and the run folder). docs/deployment.md describes the whole.
+namespaces), `traffic` (kernel against node byte counters), `runner` (`up` / `down` and the run
+folder; it starts `skyseg-edge router` for the zenohd service). docs/deployment.md describes the whole.
 """

@@ -30,7 +30,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-#: Repository of the Zenoh router image (the runner starts `skyseg_edge.netns.router` instead).
+#: Repository of the Zenoh router image (the runner starts `skyseg-edge router` instead).
 ROUTER_IMAGE = "eclipse/zenoh"
 #: Repository name of the project's image (its entrypoint is `skyseg-edge`).
 NODE_IMAGE = "skyseg-edge"

@@ -4,13 +4,15 @@
 - namespace `<prefix>-<service>` (prefix `skd-<pid of up>`) with the service's `ipv4_address`
   on one bridge (`network.SwarmNetwork`), optionally tbf-shaped;
 - command: a `skyseg-edge` image's command runs as `python -m skyseg_edge COMMAND...`, an
-  `eclipse/zenoh` service's as `python -m skyseg_edge.netns.router COMMAND...`; extra
-  arguments given to the runner are appended (the last value of an option wins);
+  `eclipse/zenoh` service's as `python -m skyseg_edge router COMMAND...` (the router stand-in
+  takes zenohd's options); extra arguments given to the runner are appended (the last value of
+  an option wins);
 - environment: the runner's own without `SKYSEG_*` variables (a container starts without the
   host's settings), `PYTHONUNBUFFERED=1`, then the service's `env_file` and `environment`;
 - paths: an argument or variable that starts with a mount's container path is rewritten to the
   host path: a bind mount's source, or `RUN/volumes/<volume>` for a named volume.
-Every command is checked against its parser (the CLI's, or the router stand-in's) first.
+Every command is checked first by the `skyseg-edge` parser the caller passes in (nothing here
+imports the command line).
 
 Then it writes `RUN/state.json` (the namespaces it is about to make, then every process it
 starts), builds the network and starts the services in dependency order, logging to
@@ -105,16 +107,16 @@ def _parse_strictly(parser: argparse.ArgumentParser, arguments: list[str], servi
                           f"{message[-1] if message else 'no command'}") from None
 
 
-def check_command(service: Service, arguments: list[str]) -> argparse.Namespace:
-    """The service's arguments parsed as its image would: the stand-in's options for the
-    router, the `skyseg-edge` CLI for the others (nothing runs)."""
-    if service.is_router:
-        from skyseg_edge.netns.router import build_parser as router_parser
+def service_arguments(service: Service, arguments: Sequence[str]) -> list[str]:
+    """The `skyseg-edge` arguments that run the service: its command, after `router` for the
+    Zenoh router image (`skyseg-edge router` takes zenohd's options)."""
+    return ["router", *arguments] if service.is_router else list(arguments)
 
-        return _parse_strictly(router_parser(), arguments, service.name)
-    from skyseg_edge.cli import build_parser
 
-    args = _parse_strictly(build_parser(), arguments, service.name)
+def check_command(service: Service, arguments: Sequence[str], parser: argparse.ArgumentParser) -> argparse.Namespace:
+    """The service's arguments parsed by `parser`, the `skyseg-edge` command line's, as its image
+    would take them (nothing runs)."""
+    args = _parse_strictly(parser, service_arguments(service, arguments), service.name)
     if args.command is None:
         raise DeployError(f"service {service.name}: the command names no skyseg-edge subcommand")
     return args
@@ -135,11 +137,12 @@ def base_environment() -> dict[str, str]:
     return env
 
 
-def plan_services(compose: ComposeFile, run_dir: Path, *, extra_args: Sequence[str] = (),
-                  shape: Sequence[str] = ()) -> list[ServicePlan]:
-    """Every service's plan, in start order. `extra_args` and `shape` are the runner's
-    `SERVICE=ARGS` and `SERVICE=RATE` items (the last rate for a service wins). DeployError if
-    an item or a command is rejected."""
+def plan_services(compose: ComposeFile, run_dir: Path, parser: argparse.ArgumentParser, *,
+                  extra_args: Sequence[str] = (), shape: Sequence[str] = ()) -> list[ServicePlan]:
+    """Every service's plan, in start order. `parser` is the `skyseg-edge` command line's, which
+    checks every command; `extra_args` and `shape` are the runner's `SERVICE=ARGS` and
+    `SERVICE=RATE` items (the last rate for a service wins). DeployError if an item or a command
+    is rejected."""
     extra = parse_assignments(extra_args, "--extra-args", compose)
     rates = {service: values[-1] for service, values in parse_assignments(shape, "--shape", compose).items()}
     volumes_dir = run_dir / "volumes"
@@ -147,14 +150,13 @@ def plan_services(compose: ComposeFile, run_dir: Path, *, extra_args: Sequence[s
     for service in compose.services:
         added = [part for item in extra.get(service.name, ()) for part in shlex.split(item)]
         arguments = [host_value(part, service, volumes_dir) for part in (*service.command, *added)]
-        args = check_command(service, arguments)
-        module = "skyseg_edge.netns.router" if service.is_router else "skyseg_edge"
+        args = check_command(service, arguments, parser)
         environment = {**base_environment(),
                        **{key: host_value(value, service, volumes_dir) for key, value in service.environment.items()}}
         rate = _rate_bit_s(service.name, rates[service.name]) if service.name in rates else None
         member = Member(service.name, f"{service.address}/{compose.subnet.prefixlen}", rate)
-        plans.append(ServicePlan(member, (sys.executable, "-m", module, *arguments), environment,
-                                 None if service.is_router else _report_path(args)))
+        argv = (sys.executable, "-m", "skyseg_edge", *service_arguments(service, arguments))
+        plans.append(ServicePlan(member, argv, environment, None if service.is_router else _report_path(args)))
     return plans
 
 
@@ -203,10 +205,11 @@ def _check_host() -> None:
         raise DeployError(reason)
 
 
-def up(compose_path: Path, run_dir: Path, *, extra_args: Sequence[str] = (), shape: Sequence[str] = (),
-       detach: bool = False, exit_code_from: str = "leader", log: Log = print) -> int:
-    """Plan, build and start the swarm; in the foreground, wait for the first service to exit
-    and tear down. Returns the exit code of `exit_code_from` (1 if another service exits first)."""
+def up(compose_path: Path, run_dir: Path, parser: argparse.ArgumentParser, *, extra_args: Sequence[str] = (),
+       shape: Sequence[str] = (), detach: bool = False, exit_code_from: str = "leader", log: Log = print) -> int:
+    """Plan (`parser` checks every command, see `plan_services`), build and start the swarm; in
+    the foreground, wait for the first service to exit and tear down. Returns the exit code of
+    `exit_code_from` (1 if another service exits first)."""
     _check_host()
     compose = read_compose(compose_path)
     if exit_code_from not in compose.names:
@@ -216,7 +219,7 @@ def up(compose_path: Path, run_dir: Path, *, extra_args: Sequence[str] = (), sha
         raise DeployError(f"{run_dir} holds a deployment that is up (or was not torn down): "
                           f"run `skyseg-edge deploy netns down --run-dir {run_dir}` first")
     prefix = f"{NAMESPACE_PREFIX}{os.getpid()}"
-    plans = plan_services(compose, run_dir, extra_args=extra_args, shape=shape)
+    plans = plan_services(compose, run_dir, parser, extra_args=extra_args, shape=shape)
     run_dir.mkdir(parents=True, exist_ok=True)
     for volume in compose.volumes:
         (run_dir / "volumes" / volume).mkdir(parents=True, exist_ok=True)
