@@ -22,7 +22,7 @@ COPY skyseg_edge ./skyseg_edge
 # sees what package-data shipped.
 RUN pip install . \
     && cd / && rm -rf /opt/skyseg-edge \
-    && python -c "from skyseg_edge.training import DEFAULT_WEIGHTS as w; \
+    && python -c "from skyseg_edge.models import DEFAULT_WEIGHTS as w; \
 missing = [str(p) for p in (w['leader'], w['follower']) if not p.exists()]; \
 assert not missing, f'shipped checkpoints missing: {missing}; train them before building'"
 

@@ -26,8 +26,7 @@ from torch.nn import functional as F
 
 from skyseg_edge.adapt import adapt_batch_norms
 from skyseg_edge.metrics import ConfusionAccumulator
-from skyseg_edge.models import image_to_tensor, load_checkpoint
-from skyseg_edge.training import DEFAULT_WEIGHTS
+from skyseg_edge.models import DEFAULT_WEIGHTS, image_to_tensor, load_checkpoint
 from skyseg_edge.training.views import build_views
 
 VARIANTS = ("trained", "rotta-source-frozen", "rotta-source", "rotta-trained", "shifted-frozen", "shifted")

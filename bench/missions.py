@@ -111,7 +111,7 @@ class Flown:
 
 def weights(options: Options) -> tuple[Path, Path]:
     """The leader's and the followers' checkpoints: the given ones, else the shipped ones."""
-    from skyseg_edge.training import DEFAULT_WEIGHTS
+    from skyseg_edge.models import DEFAULT_WEIGHTS
 
     paths = []
     for role, given in (("leader", options.leader_weights), ("follower", options.follower_weights)):

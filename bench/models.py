@@ -3,7 +3,7 @@
     python -m bench models [--quick] [--threads 2]      the suite: both parts
     python -m bench.models [--quick] [--threads 2]      the comparison with transformers only
 
-At the paper's sizes: one `skyseg-edge models` row (`commands.models.describe`: parameters, fp16
+At the paper's sizes: one `skyseg-edge models` row (`models.describe`: parameters, fp16
 file, BN layout, GFLOPs, median CPU latency of batch-1 passes) for each model and input size of
 the paper's TX2 latency figures, next to that figure and the TX2 device model's prediction.
 
@@ -149,7 +149,7 @@ def paper_sizes(quick: bool, threads: int) -> list[dict]:
     (quick: the 600x400 ones), with the paper's figure and the tx2-maxn model's."""
     import torch
 
-    from skyseg_edge.commands.models import describe
+    from skyseg_edge.models import describe
     from skyseg_edge.emulation import get_device_profile
     from skyseg_edge.emulation.device import PAPER_TX2_LATENCIES, SDD_INPUT_HW
 

@@ -1,4 +1,4 @@
-"""argparse types shared by the commands. Torch-free, so that `--help` stays fast."""
+"""argparse types and option groups shared by the commands. Torch-free, so that `--help` stays fast."""
 
 from __future__ import annotations
 
@@ -31,3 +31,13 @@ def size_type(min_side: int = 1) -> Callable[[str], tuple[int, int]]:
         return height, width
 
     return parse
+
+
+def add_mission_size_arguments(parser: argparse.ArgumentParser) -> None:
+    """How big a mission is and where it goes: the options of `leader` and of `swarm`."""
+    parser.add_argument("--followers", type=int, default=3, help="followers to wait for (default: %(default)s)")
+    parser.add_argument("--frames", type=int, default=20, help="frames to fly (default: %(default)s)")
+    parser.add_argument("--out", default="runs/latest", help="output folder (default: %(default)s)")
+    parser.add_argument("--wait-s", type=float, default=120.0,
+                        help="seconds to wait for the followers at the start (default: %(default)s)")
+    parser.add_argument("--no-pictures", action="store_true", help="write no per-frame pictures")

@@ -87,7 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _weights(args: argparse.Namespace, roles: list[str]) -> dict[str, str]:
     """The checkpoint of each role: the explicit one, else the shipped default."""
-    from skyseg_edge.training import DEFAULT_WEIGHTS
+    from skyseg_edge.models import DEFAULT_WEIGHTS
 
     paths = {}
     for role in roles:

@@ -9,20 +9,12 @@ from __future__ import annotations
 
 import argparse
 
+from skyseg_edge.arguments import add_mission_size_arguments
 from skyseg_edge.config import add_mission_arguments
 from skyseg_edge.emulation import add_emulation_arguments
 from skyseg_edge.nodes.options import add_timing_arguments, add_zenoh_arguments
 
 HELP = "run the leader UAV process"
-
-
-def add_mission_size_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--followers", type=int, default=3, help="followers to wait for (default: %(default)s)")
-    parser.add_argument("--frames", type=int, default=20, help="frames to fly (default: %(default)s)")
-    parser.add_argument("--out", default="runs/latest", help="output folder (default: %(default)s)")
-    parser.add_argument("--wait-s", type=float, default=120.0,
-                        help="seconds to wait for the followers at the start (default: %(default)s)")
-    parser.add_argument("--no-pictures", action="store_true", help="write no per-frame pictures")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from skyseg_edge.commands.leader import add_mission_size_arguments
+from skyseg_edge.arguments import add_mission_size_arguments
 from skyseg_edge.config import add_mission_arguments
 from skyseg_edge.emulation import add_emulation_arguments
 from skyseg_edge.nodes.options import add_timing_arguments

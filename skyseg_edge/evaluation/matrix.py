@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from skyseg_edge.pipeline import SelectionConfig
 from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, TOKEN_SCORES
 
-#: Checkpoint roles (`training.DEFAULT_WEIGHTS`): the leader, DeepLabv3+ followers, SegFormer-B1 followers.
+#: Checkpoint roles (`models.DEFAULT_WEIGHTS`): the leader, DeepLabv3+ followers, SegFormer-B1 followers.
 LEADER_ROLE = "leader"
 DEEPLAB_ROLE = "follower"
 SEGFORMER_ROLE = "follower-segformer"

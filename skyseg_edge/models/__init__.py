@@ -4,19 +4,23 @@
     with torch.inference_mode():
         out = model(image_to_tensor(image), output_attentions=True)  # SegmentationOutput
 
-Also: fp16 checkpoints with metadata (`save_checkpoint`, `load_checkpoint`), the BN layout the
-followers' BN-stat messages rely on (`bn_layout`), and FLOPs (`count_flops`).
+Also: fp16 checkpoints with metadata (`save_checkpoint`, `load_checkpoint`), the shipped ones
+(`DEFAULT_WEIGHTS`), the BN layout the followers' BN-stat messages rely on (`bn_layout`), FLOPs
+(`count_flops`) and a model's sizes and speed (`describe`).
 """
 
 from skyseg_edge.models.base import SegmentationOutput
 from skyseg_edge.models.bn import BnLayout, bn_layout
 from skyseg_edge.models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from skyseg_edge.models.deeplab import IMAGE_POOLING_BN
+from skyseg_edge.models.summary import describe
 from skyseg_edge.models.factory import MODEL_NAMES, create, family
 from skyseg_edge.models.flops import count_flops
 from skyseg_edge.models.preprocess import IMAGENET_MEAN, IMAGENET_STD, image_to_tensor
+from skyseg_edge.models.shipped import DEFAULT_WEIGHTS
 
 __all__ = [
+    "DEFAULT_WEIGHTS",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
     "IMAGE_POOLING_BN",
@@ -27,6 +31,7 @@ __all__ = [
     "bn_layout",
     "count_flops",
     "create",
+    "describe",
     "family",
     "image_to_tensor",
     "load_checkpoint",

@@ -50,7 +50,7 @@ def node_context(args: argparse.Namespace, node: str) -> NodeContext:
 
 def weights_path(explicit: str, role: str) -> Path:
     """The checkpoint a role loads: the explicit one, else the shipped default."""
-    from skyseg_edge.training import DEFAULT_WEIGHTS
+    from skyseg_edge.models import DEFAULT_WEIGHTS
 
     path = Path(explicit) if explicit else DEFAULT_WEIGHTS[role]
     if not path.exists():

@@ -1,5 +1,5 @@
 """Training the swarm's models and recording their source statistics."""
 
-from skyseg_edge.training.trainer import DEFAULT_WEIGHTS, ROLES, TrainConfig, train
+from skyseg_edge.training.trainer import ROLES, TrainConfig, train
 
-__all__ = ["DEFAULT_WEIGHTS", "ROLES", "TrainConfig", "train"]
+__all__ = ["ROLES", "TrainConfig", "train"]

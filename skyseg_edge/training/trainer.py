@@ -33,7 +33,7 @@ from torch.nn import functional as F
 from skyseg_edge.adapt import record_bn_statistics, record_ln_statistics
 from skyseg_edge.data import CameraSetup, FLOODNET_CLASSES
 from skyseg_edge.metrics import ConfusionAccumulator, IGNORE_INDEX
-from skyseg_edge.models import create, family, image_to_tensor, save_checkpoint
+from skyseg_edge.models import DEFAULT_WEIGHTS, create, family, image_to_tensor, save_checkpoint
 from skyseg_edge.progress import Progress
 from skyseg_edge.training.augment import AugmentConfig, augment
 from skyseg_edge.training.views import ViewSet, build_views
@@ -43,15 +43,6 @@ ROLES: dict[str, tuple[str, str]] = {
     "leader": ("segformer-b1", "leader"),
     "follower": ("deeplabv3plus-mobilenetv2", "follower"),
     "follower-segformer": ("segformer-b1", "follower"),
-}
-
-WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-
-#: The shipped checkpoint of each role.
-DEFAULT_WEIGHTS: dict[str, Path] = {
-    "leader": WEIGHTS_DIR / "leader-segformer-b1.pt",
-    "follower": WEIGHTS_DIR / "follower-deeplabv3plus-mobilenetv2.pt",
-    "follower-segformer": WEIGHTS_DIR / "follower-segformer-b1.pt",
 }
 
 #: Class-weight exponent and bounds: w_c = clip((median_freq / freq_c) ** 0.5, 0.5, 4).
