@@ -1,7 +1,9 @@
 """python -m bench SUITE [options]: measure the runtime; JSON, Markdown and PNG plots.
 
 Suites: volume, latency, scaling, overhead, transport, models, algorithms, and `all` (these seven, the
-runtime's, in that order); kernel (the link model against a tbf-shaped veth pair, root). Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
+runtime's, in that order); kernel (the link model against a tbf-shaped veth pair, root), calibration
+(the device model against the paper), flops (rewrites the stored FLOP table), resolution,
+corruptions, bn_normalisation. Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
 PNG plots beside it, its swarm runs under bench/results/runs/TIMESTAMP/, and prints Markdown
 tables. Exit status 1 if a suite failed or a figure that must be exact was not.
 
@@ -19,12 +21,27 @@ import signal
 import sys
 from pathlib import Path
 
-from bench import algorithms, kernel, latency, models, overhead, scaling, transport, volume
+from bench import (
+    algorithms,
+    bn_normalisation,
+    calibration,
+    corruptions,
+    flops,
+    kernel,
+    latency,
+    models,
+    overhead,
+    resolution,
+    scaling,
+    transport,
+    volume,
+)
 from bench.harness import RESULTS_DIR, BenchError, Options, run_suite
 
 #: What `all` runs: the runtime's suites, in this order.
 ALL = tuple(suite.NAME for suite in (volume, latency, scaling, overhead, transport, models, algorithms))
-SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms, kernel)}
+SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms, kernel,
+                                          calibration, flops, resolution, corruptions, bn_normalisation)}
 
 
 def follower_counts(text: str) -> tuple[int, ...]:
@@ -83,7 +100,8 @@ def parser() -> argparse.ArgumentParser:
                    help="link profile for latency, scaling and kernel; repeat for several (default: the suite's)")
     p.add_argument("--leader-weights", default="", help="leader checkpoint (default: the shipped one)")
     p.add_argument("--follower-weights", default="", help="follower checkpoint (default: the shipped one)")
-    p.add_argument("--threads", type=positive, default=2, help="torch threads of the models suite (default 2)")
+    p.add_argument("--threads", type=positive, default=2,
+                   help="torch threads of the models and bn_normalisation suites (default 2)")
     return p
 
 

@@ -1,5 +1,6 @@
 """Our snow, fog and frost against the `imagecorruptions` reference: effect and time per image.
 
+    python -m bench corruptions [--quick]     the suite: 4 images (--quick: 2), 600x400, every corruption
     python -m bench.corruptions [--scenes 4] [--draws 3] [--size 600x400] [--quick] [--corruptions fog]
 
 For every corruption and severity both implementations corrupt the same clean images (leader
@@ -9,8 +10,8 @@ averaged over the images and random draws; then the median time per image of eac
 implementation, the two run interleaved. Frost is compared texture by texture (the reference's
 global random state is seeded so that it picks texture j; ours gets texture j alone), with our
 procedural textures and with the reference's own files. Results: Markdown on stdout, JSON under
-bench/results/. imagecorruptions (with setuptools<81, and `np.float_` restored for its fog) and
-scikit-image are needed here only.
+bench/results/ (the suite's record, or bench/results/corruptions.json). imagecorruptions (with
+setuptools<81, and `np.float_` restored for its fog) and scikit-image are needed here only.
 """
 
 from __future__ import annotations
@@ -27,7 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.harness import Options
+
+NAME = "corruptions"
+TITLE = "Corruptions: ours against the imagecorruptions reference"
+
 RESULTS = Path(__file__).parent / "results" / "corruptions.json"
+CORRUPTIONS = ("snow", "fog", "frost")
+#: Leader captures, (H, W).
+SIZE_HW = (400, 600)
+#: Clean images and random draws per image (frost: per texture) of a full run.
+SCENES, DRAWS = 4, 3
 TEST_SPLIT_FIRST_INDEX = 2_000_000
 SCENE_SEED = 0
 
@@ -107,7 +118,12 @@ def runs(name: str, severity: int, images, draws: int, frost_textures):
                 )
 
 
-def compare(images, draws: int, severities, names) -> list[dict]:
+def settings(quick: bool, scenes: int = SCENES, draws: int = DRAWS) -> tuple[int, int, tuple[int, ...]]:
+    """(images, draws, severities): --quick is 2 images, 1 draw, severities 1, 3, 5."""
+    return (2, 1, (1, 3, 5)) if quick else (scenes, draws, (1, 2, 3, 4, 5))
+
+
+def compare(images, draws: int, severities, names, on_row=lambda row: None) -> list[dict]:
     from skyseg_edge.data.frost_textures import procedural_frost_textures, reference_frost_textures
 
     rows = []
@@ -147,8 +163,21 @@ def compare(images, draws: int, severities, names) -> list[dict]:
                         "ms_reference": 1000 * statistics.median(ref_s),
                     }
                 )
-                print(_row(rows[-1]), flush=True)
+                on_row(rows[-1])
     return rows
+
+
+def measure(options: Options) -> dict:
+    import cv2
+
+    cv2.setNumThreads(1)
+    scenes, draws, severities = settings(options.quick)
+    rows = compare(clean_images(scenes, SIZE_HW), draws, severities, CORRUPTIONS)
+    return {"size_wh": [SIZE_HW[1], SIZE_HW[0]], "images": scenes, "draws": draws, "threads": 1, "rows": rows}
+
+
+def markdown(result: dict) -> str:
+    return "\n".join([HEADER, *(_row(row) for row in result["rows"])])
 
 
 HEADER = (
@@ -167,17 +196,17 @@ def _row(r: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.corruptions", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenes", type=int, default=4, help="clean images (default: 4)")
+    parser.add_argument("--scenes", type=int, default=SCENES, help=f"clean images (default: {SCENES})")
     parser.add_argument(
-        "--draws", type=int, default=3, help="random draws per image (frost: per texture) (default: 3)"
+        "--draws", type=int, default=DRAWS, help=f"random draws per image (frost: per texture) (default: {DRAWS})"
     )
     parser.add_argument(
-        "--size", default="600x400", help="image size WIDTHxHEIGHT (default: 600x400, the leader's)"
+        "--size", default=f"{SIZE_HW[1]}x{SIZE_HW[0]}", help="image size WIDTHxHEIGHT (default: the leader's)"
     )
     parser.add_argument("--quick", action="store_true", help="2 images, 1 draw, severities 1, 3, 5")
     parser.add_argument("--threads", type=int, default=1, help="OpenCV threads (default: 1)")
     parser.add_argument(
-        "--corruptions", default="snow,fog,frost", help="comma-separated subset (default: snow,fog,frost)"
+        "--corruptions", default=",".join(CORRUPTIONS), help="comma-separated subset (default: snow,fog,frost)"
     )
     args = parser.parse_args(argv)
     names = [n for n in args.corruptions.split(",") if n]
@@ -185,13 +214,11 @@ def main(argv: list[str] | None = None) -> int:
 
     cv2.setNumThreads(args.threads)
     w, h = (int(v) for v in args.size.lower().split("x"))
-    scenes, draws, severities = (
-        (2, 1, (1, 3, 5)) if args.quick else (args.scenes, args.draws, (1, 2, 3, 4, 5))
-    )
+    scenes, draws, severities = settings(args.quick, args.scenes, args.draws)
     images = clean_images(scenes, (h, w))
     print(f"{scenes} images {w}x{h}, {draws} draw(s) each, {args.threads} OpenCV thread(s)\n")
     print(HEADER, flush=True)
-    rows = compare(images, draws, severities, names)
+    rows = compare(images, draws, severities, names, on_row=lambda row: print(_row(row), flush=True))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(
         json.dumps(

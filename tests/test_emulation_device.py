@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from skyseg_edge.emulation import flops_table
-from skyseg_edge.emulation.calibrate import predictions, render_table
+from skyseg_edge.emulation.calibrate import COUNT_COMMAND, predictions, render_table
 from skyseg_edge.emulation.device import (
     DEVICE_PROFILES,
     PAPER_TX2_LATENCIES,
@@ -109,5 +109,5 @@ def test_the_stored_table_matches_the_models_today():
         assert models.family(name) == model_family(name)
         model = models.create(name, num_classes=flops_table.NUM_CLASSES)
         assert models.count_flops(model, (200, 300)) == flops_table.FLOPS[name][(200, 300)], (
-            "re-run: python -m skyseg_edge.emulation.calibrate count"
+            f"re-run: {COUNT_COMMAND}"
         )

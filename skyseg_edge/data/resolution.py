@@ -3,14 +3,12 @@
 A perfect leader can do no better than its ground truth taken down to `leader_hw` and back up to
 the fused map: small objects (vehicles, pools) lose pixels on the way. A follower's view of a cell
 has the fused map's resolution there, so its ground truth pasted into the fused map is exact.
-Both are compared with the fused ground truth, class by class, over a set of scenes.
-
-    python -m skyseg_edge.data.resolution --count 20 --split test
+Both are compared with the fused ground truth, class by class, over a set of scenes
+(`python -m bench resolution` measures it, docs/data.md).
 """
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -105,30 +103,3 @@ def format_table(result: ResolutionIoU) -> str:
         f"{100 * np.nanmean(result.follower - result.leader):.2f} |"
     )
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    from skyseg_edge.data.datasets import SPLITS, open_dataset
-
-    parser = argparse.ArgumentParser(
-        prog="python -m skyseg_edge.data.resolution", description=__doc__.split("\n\n")[0]
-    )
-    parser.add_argument("--spec", default="synthetic", help="data set spec (default: synthetic)")
-    parser.add_argument("--split", default="test", choices=SPLITS)
-    parser.add_argument("--count", type=int, default=20, help="number of scenes (default: 20)")
-    parser.add_argument("--floodnet", action="store_true", help="use the 400x300 FloodNet camera setting")
-    args = parser.parse_args(argv)
-    dataset = open_dataset(args.spec, args.split)
-    setup = CameraSetup.floodnet() if args.floodnet else dataset.camera
-    scenes = (dataset[i] for i in range(min(args.count, len(dataset))))
-    result = resolution_iou(scenes, setup)
-    print(
-        f"{result.scenes} scenes of {dataset.name} ({args.split}), "
-        f"leader {setup.leader_hw[1]}x{setup.leader_hw[0]}, fused {setup.fused_hw[1]}x{setup.fused_hw[0]}"
-    )
-    print(format_table(result))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

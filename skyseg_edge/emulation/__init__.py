@@ -6,7 +6,8 @@ device profile's FLOP-calibrated latency (`DeviceProfile`, `--device`), messages
 model (`LinkModel`, `--link`), and a received message moves it to the message's delivery time.
 
 - `device`: device profiles and the latency model; `flops_table` the stored FLOP counts,
-  `calibrate` the command that counts them and reports the errors against the paper.
+  `calibrate` counts them and predicts the paper's figures (`python -m bench flops`,
+  `python -m bench calibration`).
 - `clock`: `DeviceClock`, `StageTime`, `FrameTimes`, pacing.
 - `link`: link profiles, their parser and the per-message scheduler; `shaper` delivers messages
   at the modelled time in wall time (`python -m bench kernel` compares the model with a

@@ -1,33 +1,27 @@
-"""Calibration of the device profiles: count FLOPs once, store them, report prediction errors.
+"""Calibration of the device profiles: count FLOPs once, store them, predict the paper's figures.
 
-    python -m skyseg_edge.emulation.calibrate count    # rewrite flops_table.py (needs torch, the models)
-    python -m skyseg_edge.emulation.calibrate report   # the paper's TX2 latencies against tx2-maxn
+`count_table` builds every model of `skyseg_edge.models` with the paper's SDD class count and
+counts one forward pass (`skyseg_edge.models.count_flops`) at each stored size; `render_table`
+is the source of flops_table.py, which nodes only read. `predictions` sets a device profile
+against every TX2 latency of the paper. The bench suites run them:
 
-`count` builds every model of `skyseg_edge.models` with the paper's SDD class count and counts one
-forward pass (`skyseg_edge.models.count_flops`) at each stored size; nodes only read the table.
+    python -m bench flops          # rewrite flops_table.py (needs torch, the models)
+    python -m bench calibration    # the paper's TX2 latencies against tx2-maxn
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from skyseg_edge.emulation.device import (
-    DEVICE_PROFILES,
-    MODEL_FAMILIES,
-    PAPER_TX2_LATENCIES,
-    DeviceProfile,
-    model_gflops,
-)
+from skyseg_edge.emulation.device import PAPER_TX2_LATENCIES, DeviceProfile
 
 #: (H, W) sizes counted: every input size of the paper's settings (300x200 to 1200x800, W x H).
 COUNTED_SIZES_HW: tuple[tuple[int, int], ...] = ((200, 300), (300, 400), (400, 600), (600, 800), (800, 1200))
 #: The SDD setting's class count (the paper's calibration figures); the classifier is <1% of the FLOPs.
 COUNTED_NUM_CLASSES = 23
-COUNT_COMMAND = "python -m skyseg_edge.emulation.calibrate count"
+COUNT_COMMAND = "python -m bench flops"
 TABLE_PATH = Path(__file__).with_name("flops_table.py")
 #: The profile whose latencies are the paper's figures (the paper names no TX2 power mode).
 PAPER_DEVICE = "tx2-maxn"
@@ -90,42 +84,3 @@ def predictions(device: DeviceProfile) -> list[Prediction]:
         )
         for point in PAPER_TX2_LATENCIES
     ]
-
-
-def render_report(device: DeviceProfile) -> str:
-    lines = [
-        f"device {device.name}",
-        "| paper figure | role | GFLOPs | paper ms | model ms | error |",
-        "| --- | --- | ---: | ---: | ---: | ---: |",
-    ]
-    for point, prediction in zip(PAPER_TX2_LATENCIES, predictions(device), strict=True):
-        role = "calibrates" if point.calibrates else "validates"
-        gflops = model_gflops(point.model_name, point.input_hw)
-        lines.append(
-            f"| {point.label} | {role} | {gflops:.2f} | {prediction.paper_ms:.1f} | "
-            f"{prediction.predicted_ms:.1f} | {prediction.error:+.1%} |"
-        )
-    lines += [
-        f"{family}: {calibration.model_name} {calibration.input_hw[1]}x{calibration.input_hw[0]} "
-        f"{calibration.latency_ms} ms, effective throughput {calibration.throughput_gflop_s:.1f} GFLOP/s"
-        for family, calibration in device.calibration.items()
-    ]
-    return "\n".join(lines)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m skyseg_edge.emulation.calibrate", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    parser.add_argument("action", choices=("count", "report"))
-    args = parser.parse_args(argv)
-    if args.action == "count":
-        table = count_table(list(MODEL_FAMILIES), COUNTED_SIZES_HW, COUNTED_NUM_CLASSES)
-        TABLE_PATH.write_text(render_table(table, COUNTED_NUM_CLASSES))
-        print(f"wrote {TABLE_PATH}")
-    else:
-        print(render_report(DEVICE_PROFILES[PAPER_DEVICE]))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -7,7 +7,7 @@ at 600x400:
     latency_ms(model, size) = reference_ms * gflops(model, size) / gflops(reference model, 600x400)
 
 `gflops` comes from the stored FLOP table (`flops_table.py`, produced by
-`python -m skyseg_edge.emulation.calibrate count`), never from counting at run time. A slower power
+`python -m bench flops`), never from counting at run time. A slower power
 mode multiplies every latency by its clock ratio. The `host` profile has no model: device time is
 the measured wall time.
 """

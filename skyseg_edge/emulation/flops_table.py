@@ -1,6 +1,6 @@
 """Stored FLOP counts (2 per multiply-add) of one forward pass at batch 1, by model and (H, W).
 
-Produced by `python -m skyseg_edge.emulation.calibrate count` (skyseg_edge.models.count_flops,
+Produced by `python -m bench flops` (skyseg_edge.models.count_flops,
 23 classes); regenerate with that command, do not edit by hand.
 """
 
