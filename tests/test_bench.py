@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-from bench import missions, plots, volume
+from bench import calibration, missions, plots, volume
 from bench.__main__ import follower_counts
 from bench.harness import FigureMismatch, Options, markdown_table
 from swarm_support import random_weights
@@ -99,6 +99,13 @@ def test_plots_write_pngs(tmp_path):
 
 def test_markdown_table():
     assert markdown_table(["a", "b"], [[1, 2]]) == "| a | b |\n| --- | ---: |\n| 1 | 2 |"
+
+
+def test_calibration_sets_the_device_model_against_every_paper_figure():
+    result = calibration.measure(Options())
+    assert len(result["figures"]) == 8 and sum(figure["calibrates"] for figure in result["figures"]) == 2
+    assert "| SDD single UAV, SegFormer-B1 1200x800 | validates | 152.50 | 1980.0 | 2054.3 | +3.8% |" in (
+        calibration.markdown(json.loads(json.dumps(result))))
 
 
 # -- smoke runs of the real swarm --------------------------------------------------------------------
