@@ -2,14 +2,14 @@
 
 Each subcommand lives in its own module under `skyseg_edge.commands` and exposes `HELP` (one
 line), `add_arguments(parser)` and `run(args) -> int`. Heavy imports (torch, zenoh) happen inside
-`run`, so `skyseg-edge --help` stays fast.
+`run`, so `skyseg-edge --help` stays fast. `args._parser` is this whole parser, for a command
+that checks other command lines (`deploy netns up` checks every service's).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import sys
 
 from skyseg_edge import __version__
 
@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "train": "train",
     "eval": "eval",
     "deploy": "deploy",
+    "router": "router",
 }
 
 
@@ -47,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
         module.add_arguments(sub)
         sub.set_defaults(_run=module.run)
+    parser.set_defaults(_parser=parser)
     return parser
 
 
@@ -60,7 +62,3 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

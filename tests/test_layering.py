@@ -15,6 +15,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "skyseg_edge"
 
 #: Each part of the package and the parts it may import. Foundations first; the command line last.
 ALLOWED: dict[str, set[str]] = {
+    "__init__": set(),
     "atomic": set(),
     "arguments": set(),
     "progress": set(),
@@ -36,9 +37,10 @@ ALLOWED: dict[str, set[str]] = {
                    "provenance", "selection", "world", "atomic"},
     "nodes": {"adapt", "atomic", "config", "data", "emulation", "metrics", "models", "pipeline", "progress",
               "protocol", "transport", "world"},
-    "netns": {"atomic", "emulation", "protocol", "transport"},
+    "netns": {"atomic", "emulation"},
+    "health": {"transport"},
     "commands": {"arguments", "config", "data", "emulation", "evaluation", "models", "netns", "nodes", "pipeline",
-                 "progress", "protocol", "training", "transport", "world", "atomic", "provenance"},
+                 "progress", "protocol", "training", "transport", "world", "atomic", "provenance", "health"},
     "cli": {"arguments", "commands"},
     "__main__": {"cli"},
 }
@@ -56,6 +58,10 @@ def imports_of(path: Path) -> set[str]:
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module == "skyseg_edge":
+            for alias in node.names:  # `from skyseg_edge import cli`, or a name of the package's __init__
+                is_module = (PACKAGE / alias.name).is_dir() or (PACKAGE / f"{alias.name}.py").exists()
+                names.add(f"skyseg_edge.{alias.name if is_module else '__init__'}")
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
             names.add(node.module)
     return names
@@ -76,7 +82,7 @@ def test_imports_follow_the_layers(path):
         top, _, rest = name.partition(".")
         if top == "skyseg_edge" and rest:
             other = rest.split(".")[0]
-            if other != part and other not in ALLOWED[part]:
+            if other not in (part, "__init__") and other not in ALLOWED[part]:
                 forbidden.append(name)
         elif top in CONFINED and CONFINED[top] != part:
             forbidden.append(name)
@@ -88,5 +94,6 @@ def test_imports_follow_the_layers(path):
 def test_the_rules_catch_a_forbidden_arrow(tmp_path):
     """The walk sees imports inside functions too: the kind that hid the old cycle through cli."""
     source = tmp_path / "runner.py"
-    source.write_text("def f():\n    from skyseg_edge.cli import build_parser\n    import zenoh\n")
-    assert {"skyseg_edge.cli", "zenoh"} <= imports_of(source)
+    source.write_text("def f():\n    from skyseg_edge.cli import build_parser\n    import zenoh\n"
+                      "    from skyseg_edge import evaluation\n")
+    assert {"skyseg_edge.cli", "zenoh", "skyseg_edge.evaluation"} <= imports_of(source)

@@ -1,8 +1,9 @@
-"""The only place that opens Zenoh sessions: config, keys, liveliness, byte counters.
+"""The only place that knows Zenoh: sessions, config, endpoints, keys, liveliness, byte counters.
 
 One file per concern: `config` (ZenohSettings, environment, loopback ports), `keys` (key
 expressions), `counters` (ByteCounters), `inbox` (queue items), `liveliness` (alive nodes),
-`session` (Transport), `shutdown` (SIGINT/SIGTERM). docs/wire-format.md describes the whole.
+`session` (Transport), `options` (the nodes' Zenoh options and the roles' default topology),
+`router` (a router session), `shutdown` (SIGINT/SIGTERM). docs/wire-format.md describes the whole.
 """
 
 from skyseg_edge.transport.config import (
