@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from skyseg_edge.config import add_mission_arguments
-from skyseg_edge.emulation import add_emulation_arguments
-from skyseg_edge.nodes.options import add_timing_arguments
-from skyseg_edge.transport.options import add_zenoh_arguments
+from skyseg_edge.nodes.options import add_node_arguments
 
 HELP = "run a follower UAV process"
 
@@ -23,10 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bn-max-age", type=int, default=1,
                         help="peer BN statistics older than this many frames are dropped (default: %(default)s)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every event")
-    add_mission_arguments(parser)
-    add_emulation_arguments(parser)
-    add_zenoh_arguments(parser)
-    add_timing_arguments(parser)
+    add_node_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:

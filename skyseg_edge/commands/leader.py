@@ -10,10 +10,7 @@ from __future__ import annotations
 import argparse
 
 from skyseg_edge.arguments import add_mission_size_arguments
-from skyseg_edge.config import add_mission_arguments
-from skyseg_edge.emulation import add_emulation_arguments
-from skyseg_edge.nodes.options import add_timing_arguments
-from skyseg_edge.transport.options import add_zenoh_arguments
+from skyseg_edge.nodes.options import add_node_arguments
 
 HELP = "run the leader UAV process"
 
@@ -22,10 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_size_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every event")
-    add_mission_arguments(parser)
-    add_emulation_arguments(parser)
-    add_zenoh_arguments(parser)
-    add_timing_arguments(parser)
+    add_node_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
