@@ -35,8 +35,6 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.progress import Progress
     from skyseg_edge.world import mission_world
 
-    if args.followers < 0:
-        raise SystemExit("error: --followers must be >= 0")
     config = mission_config_from_args(args)
     out_dir = Path(args.out)
     if not config.scene_cache:

@@ -10,7 +10,7 @@ from typing import TypeVar
 from skyseg_edge.emulation.clock import Pace
 from skyseg_edge.emulation.device import DEFAULT_DEVICE, DEVICE_PROFILES, DeviceProfile, get_device_profile
 from skyseg_edge.emulation.link import DEFAULT_LINK, LINK_PROFILES, LinkProfile, parse_link_profile
-from skyseg_edge.emulation.throttle import parse_cores
+from skyseg_edge.emulation.throttle import available_cores, parse_cores
 
 _Parsed = TypeVar("_Parsed")
 
@@ -26,6 +26,15 @@ def _argument_type(parse: Callable[[str], _Parsed]) -> Callable[[str], _Parsed]:
 
     parse_argument.__name__ = parse.__name__
     return parse_argument
+
+
+def _cores_here(text: str) -> tuple[int, ...]:
+    """`--cores`: a core list of which every core is one this process may run on."""
+    cores = parse_cores(text)
+    missing = sorted(set(cores) - set(available_cores()))
+    if missing:
+        raise ValueError(f"no core {', '.join(map(str, missing))} here; this process may use {available_cores()}")
+    return cores
 
 
 def add_emulation_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,7 +71,7 @@ def add_emulation_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument("--threads", type=int, metavar="N", help="torch compute threads of this process")
     group.add_argument(
-        "--cores", type=_argument_type(parse_cores), default=(), metavar="LIST", help="pin to cores, e.g. 0,1"
+        "--cores", type=_argument_type(_cores_here), default=(), metavar="LIST", help="pin to cores, e.g. 0,1"
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+from skyseg_edge.arguments import positive_float
 from skyseg_edge.config import add_mission_arguments
 from skyseg_edge.emulation import add_emulation_arguments
 from skyseg_edge.transport.options import add_zenoh_arguments
@@ -15,10 +16,10 @@ DEFAULT_PEER_WAIT_MS = 5_000.0
 
 def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("timing")
-    group.add_argument("--deadline-ms", type=float, default=DEFAULT_DEADLINE_MS,
+    group.add_argument("--deadline-ms", type=positive_float, default=DEFAULT_DEADLINE_MS,
                        help="wall ms the leader waits for a frame's results before fusing what arrived "
                             "(default: %(default)s)")
-    group.add_argument("--peer-wait-ms", type=float, default=DEFAULT_PEER_WAIT_MS,
+    group.add_argument("--peer-wait-ms", type=positive_float, default=DEFAULT_PEER_WAIT_MS,
                        help="wall ms a follower waits for its peers' BN statistics of its previous frame "
                             "before it starts the next (default: %(default)s)")
 
