@@ -78,6 +78,12 @@ def test_leader_and_three_followers_fly_frames_with_the_papers_byte_counts(missi
     assert not processes_mentioning(str(out))
 
 
+def test_a_finished_mission_says_done(mission):
+    out, _ = mission
+    status = json.loads((out / "status.json").read_text())
+    assert status["state"] == "done" and "reason" not in status
+
+
 def test_swarm_fused_maps_equal_the_in_process_pipeline(mission, weights):
     out, _ = mission
     leader_weights, follower_weights = weights

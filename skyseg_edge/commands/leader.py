@@ -23,9 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
+    from skyseg_edge.atomic import write_json_atomic
     from skyseg_edge.models import load_checkpoint
     from skyseg_edge.nodes.leader import LeaderNode
     from skyseg_edge.nodes.records import summarise
@@ -44,7 +44,11 @@ def run(args: argparse.Namespace) -> int:
         node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                           frames=args.frames, followers=args.followers, deadline_ms=args.deadline_ms,
                           out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet)
-        records = node.run(stop, args.wait_s)
+        try:
+            records = node.run(stop, args.wait_s)
+        except BaseException as error:
+            node.write_status("failed", f"{type(error).__name__}: {error}")
+            raise
         report = {
             "node": "leader",
             "followers": args.followers,
@@ -55,9 +59,13 @@ def run(args: argparse.Namespace) -> int:
                        "link": context.emulation.link.name},
             **transport.counters.snapshot(),
         }
-    (out_dir / "leader.json").write_text(json.dumps(report))
+    write_json_atomic(out_dir / "leader.json", report)
     summary = summarise(records, followers=args.followers, leader_counters=report, confusion=node.confusion,
                         class_names=context.world.class_names, fused_hw=context.world.setup.fused_hw,
                         extra={"config": report["config"]})
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json_atomic(out_dir / "summary.json", summary, indent=2)
+    if len(records) < args.frames:
+        node.write_status("failed", f"stopped after {len(records)} of {args.frames} frames")
+    else:
+        node.write_status("done")
     return 0

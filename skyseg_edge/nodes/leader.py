@@ -83,23 +83,24 @@ class LeaderNode:
             return item
         return item
 
-    def _write_status(self, state: str) -> None:
-        """`status.json` in the output folder: `waiting` (with the followers alive) or `flying`,
-        for whoever watches the mission (the swarm launcher)."""
+    def write_status(self, state: str, reason: str | None = None) -> None:
+        """`status.json` in the output folder, for whoever watches the mission (the swarm
+        launcher): `waiting` (with the followers alive), `flying`, then `done` once every output
+        is written, or `failed` with the reason."""
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(self.out_dir / "status.json",
-                          {"state": state, "alive": sorted(self.alive), "expected": self.followers_expected})
+        status = {"state": state, "alive": sorted(self.alive), "expected": self.followers_expected}
+        write_json_atomic(self.out_dir / "status.json", status | ({"reason": reason} if reason else {}))
 
     def wait_for_followers(self, stop: threading.Event, timeout_s: float) -> set[int]:
         """Wait until the expected followers are alive (or `timeout_s`); the ones alive."""
         deadline = time.monotonic() + timeout_s
-        self._write_status("waiting")
+        self.write_status("waiting")
         while len(self.alive) < self.followers_expected and time.monotonic() < deadline and not stop.is_set():
             item = self._take(POLL_S)
             if isinstance(item, LivelinessEvent):
-                self._write_status("waiting")
+                self.write_status("waiting")
             elif item is not None:
                 self.transport.decode(item, num_classes=self.model.num_classes)  # counted, then dropped
         if len(self.alive) < self.followers_expected:
@@ -231,7 +232,7 @@ class LeaderNode:
         self.transport.subscribe_liveliness(self.inbox)
         self.transport.announce()
         self.wait_for_followers(stop, wait_timeout_s)
-        self._write_status("flying")
+        self.write_status("flying")
         try:
             with Progress(self.frames, "mission", enabled=self.show_progress) as bar:
                 for frame_id in range(self.frames):
