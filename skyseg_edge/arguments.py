@@ -7,37 +7,26 @@ import math
 from typing import Callable
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
+def _checked_number(convert: Callable[[str], float], accepts: Callable[[float], bool],
+                   expected: str) -> Callable[[str], float]:
+    """An argparse type: `convert(text)` if `accepts` it, else one error saying what is expected."""
+
+    def parse(text: str) -> float:
+        try:
+            value = convert(text)
+        except ValueError:
+            value = None
+        if value is None or not accepts(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    return parse
 
 
-def non_negative_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0 (not nan, not inf)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
+positive_int = _checked_number(int, lambda value: value >= 1, "a positive integer")
+non_negative_int = _checked_number(int, lambda value: value >= 0, "an integer >= 0")
+#: A finite number > 0: not nan, not inf (a deadline or a wait).
+positive_float = _checked_number(float, lambda value: math.isfinite(value) and value > 0, "a finite number > 0")
 
 
 def size_type(min_side: int = 1) -> Callable[[str], tuple[int, int]]:
