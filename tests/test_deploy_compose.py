@@ -244,7 +244,8 @@ def test_plan_maps_paths_appends_extra_args_and_drops_the_callers_skyseg_setting
 
 
 def test_plan_rejects_bad_extra_args_patterns_and_rates(compose, tmp_path):
-    with pytest.raises(runner.DeployError, match=r"service leader: command .* is rejected: .*--frames: expected a positive"):
+    rejected = r"service leader: command .* is rejected: .*--frames: expected a positive"
+    with pytest.raises(runner.DeployError, match=rejected):
         runner.plan_services(compose, tmp_path, build_parser(), extra_args=["leader=--frames many"])
     with pytest.raises(runner.DeployError, match="no service matches 'drone-\\*'"):
         runner.parse_assignments(["drone-*=--frames 2"], "--extra-args", compose)
