@@ -177,7 +177,8 @@ def test_a_bad_compose_file_is_reported_before_anything_is_made(tmp_path):
     completed = subprocess.run(skyseg("deploy", "netns", "up", "-f", str(bad), "--run-dir", str(tmp_path / "run")),
                                capture_output=True, text=True, timeout=60)
     assert completed.returncode == 2
-    assert "service leader: command" in completed.stderr and "invalid int value: 'twenty'" in completed.stderr
+    assert "service leader: command" in completed.stderr
+    assert "--frames: expected a positive integer, got 'twenty'" in completed.stderr
     assert not (tmp_path / "run").exists()
 
 
