@@ -7,8 +7,11 @@ end a `summary.json` built from the records and the byte counters of every node:
 - `bytes`: per message type (`patch_request`, `result`, `bnstats`) `messages`, `data_bytes`,
   `payload_bytes`: requests as the leader sent them, results as the leader received them (late
   ones included), BN stats as the followers sent them (from their own reports);
-- `bytes_per_follower_per_frame`: `result` (data bytes of one refinement) and `bnstats` (data
-  bytes one follower sends its peers in one frame);
+- `bytes_per_follower_per_frame`: `result` (data bytes of one refinement: the result data bytes
+  received over the result messages received, late ones in both) and `bnstats` (data bytes one
+  follower sends its peers in one frame);
+- `leader_bytes`: the leader's counters per direction (`sent`, `received`), `by_type` and
+  `by_link`; the frame records' `leader_bytes` (what each frame added) sum to it;
 - `latency_ms`: per stage and `e2e`, `p50` / `p95` on the wall clock and `device_p50` /
   `device_p95` on the device clock;
 - `fused_shape`, and `miou` (percent, over the confusion of all frames) when there is ground truth.
@@ -63,6 +66,34 @@ def merge_bytes(reports: Iterable[Mapping], direction: str) -> dict[str, dict[st
     return total
 
 
+def counter_totals(snapshot: Mapping) -> dict[str, dict[str, dict[str, dict[str, int]]]]:
+    """The `by_type` and `by_link` tallies of both directions of a node's counter snapshot."""
+    return {
+        direction: {
+            view: {name: dict(tally) for name, tally in snapshot.get(direction, {}).get(view, {}).items()}
+            for view in ("by_type", "by_link")
+        }
+        for direction in ("sent", "received")
+    }
+
+
+def counter_delta(now: Mapping, before: Mapping | None) -> dict[str, dict[str, dict[str, dict[str, int]]]]:
+    """What the `counter_totals` `now` added to `before` (None: nothing counted before); tallies
+    that did not change are left out."""
+    delta: dict = {}
+    for direction, views in now.items():
+        delta[direction] = {}
+        for view, tallies in views.items():
+            changed = {}
+            for name, tally in tallies.items():
+                old = (before or {}).get(direction, {}).get(view, {}).get(name, {})
+                diff = {field: value - old.get(field, 0) for field, value in tally.items()}
+                if any(diff.values()):
+                    changed[name] = diff
+            delta[direction][view] = changed
+    return delta
+
+
 def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
               follower_counters: Iterable[Mapping] = (), confusion: np.ndarray | None,
               class_names: tuple[str, ...], fused_hw: tuple[int, int], extra: Mapping | None = None) -> dict:
@@ -73,7 +104,6 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
         "result": merge_bytes([leader_counters], "received")["result"],
         "bnstats": merge_bytes(follower_counters, "sent")["bnstats"],
     }
-    refinements = sum(len([c for c in r["cells"] if c["arrived"]]) for r in records)
     participations = sum(len(r["cells"]) for r in records)
     summary = {
         "frames": len(records),
@@ -81,8 +111,9 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
         "frames_degraded": sum(1 for r in records if r["degraded"]),
         "followers": followers,
         "bytes": sent,
+        "leader_bytes": counter_totals(leader_counters),
         "bytes_per_follower_per_frame": {
-            "result": sent["result"]["data_bytes"] // refinements if refinements else 0,
+            "result": sent["result"]["data_bytes"] // sent["result"]["messages"] if sent["result"]["messages"] else 0,
             "bnstats": sent["bnstats"]["data_bytes"] // participations if participations else 0,
         },
         "latency_ms": stage_statistics(records),
