@@ -32,7 +32,7 @@ from skyseg_edge.metrics import confusion_matrix, mean_iou
 from skyseg_edge.mission import selection_config, selection_rng
 from skyseg_edge.nodes import stages
 from skyseg_edge.nodes.pictures import PictureWriter, frame_picture
-from skyseg_edge.nodes.records import FrameLog
+from skyseg_edge.nodes.records import FrameLog, counter_delta, counter_totals
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.pipeline import LeaderModel, assign_cells, fuse, leader_step
 from skyseg_edge.progress import Progress
@@ -78,6 +78,8 @@ class LeaderNode:
         self.pictures = PictureWriter() if pictures and out_dir is not None else None
         self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
         self.selection = selection_config(config)
+        #: The leader's byte counters at the last frame record, for the record's `leader_bytes`.
+        self._counted: dict | None = None
 
     # -- intake --------------------------------------------------------------------------
 
@@ -216,6 +218,8 @@ class LeaderNode:
         self.confusion += confusion
         degraded = len(arrivals) < len(assignment) or len(live) < self.followers_expected
         fused_boxes = self.world.fused_boxes(index)
+        counters = self.transport.counters.snapshot()
+        counted = counter_totals(counters)
         record = {
             "frame": frame_id,
             "scene_index": index,
@@ -225,13 +229,17 @@ class LeaderNode:
                        "arrived": fid in arrivals} for fid, c in assignment.items()],
             "stages": times.to_dict(),
             "overrun_stages": times.overrun_stages,
-            "bytes": self.transport.counters.snapshot()["sent"]["by_frame"].get(str(frame_id), {}),
-            "bytes_received": self.transport.counters.snapshot()["received"]["by_frame"].get(str(frame_id), {}),
+            "bytes": counters["sent"]["by_frame"].get(str(frame_id), {}),
+            "bytes_received": counters["received"]["by_frame"].get(str(frame_id), {}),
+            # Every byte the leader sent or received since the previous record (late results of
+            # earlier frames included), by type and by link: the records sum to the summary's.
+            "leader_bytes": counter_delta(counted, self._counted),
             "late_results": late,
             "miou": round(100 * mean_iou(confusion), 2),
             "fused_shape": list(fused.labels.shape),
             "fused_sha256": hashlib.sha256(np.ascontiguousarray(fused.labels).tobytes()).hexdigest(),
         }
+        self._counted = counted
         self.log.add(record)
         if self.pictures is not None:
             boxes = []
