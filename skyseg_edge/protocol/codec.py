@@ -35,7 +35,7 @@ from skyseg_edge.protocol.messages import (
 SCHEMA_VERSION = 1
 #: The data section starts at a multiple of this, so 8-byte items would be aligned too.
 DATA_ALIGN_BYTES = 8
-#: Largest header accepted; a result header with a dozen timings is about 400 bytes.
+#: Largest header accepted; the result header the followers send (8 timings) is 571 bytes.
 MAX_HEADER_BYTES = 4096
 #: Longest swarm or sender name.
 MAX_NAME_CHARS = 128
