@@ -1,5 +1,5 @@
-"""The headline mIoU pinned to independent computations: a confusion matrix worked out by hand
-(absent classes, ignored pixels, several frames) and torchmetrics' multiclass Jaccard index."""
+"""The headline mIoU pinned to a confusion matrix worked out by hand: absent classes, ignored
+pixels, several frames (torchmetrics' reference in test_figures_metrics_reference.py)."""
 
 from __future__ import annotations
 
@@ -7,12 +7,10 @@ import math
 
 import numpy as np
 import pytest
-import torch
-from torchmetrics.classification import MulticlassJaccardIndex
-
 from skyseg_edge import metrics
 
-IGNORE = metrics.IGNORE_INDEX
+#: The ignore label of the data sets (written out: the tests must not follow the module's constant).
+IGNORE = 255
 
 #: Three frames over 4 classes; class 3 occurs nowhere (its one prediction is on an ignored
 #: pixel), class 0 does. Pairs (truth, prediction) that count, frame by frame:
@@ -35,6 +33,7 @@ MIOU = (0.5 + 0.6 + 0.5) / 3
 
 
 def test_confusion_matrix_counts_truth_by_prediction_without_ignored_pixels():
+    assert metrics.IGNORE_INDEX == IGNORE
     assert metrics.confusion_matrix(*FRAMES[0], num_classes=4).tolist() == [
         [1, 1, 0, 0], [0, 2, 0, 0], [0, 0, 1, 0], [0, 0, 0, 0]]
     total = sum(metrics.confusion_matrix(p, t, 4) for p, t in FRAMES)
@@ -74,41 +73,22 @@ def test_miou_of_nothing_is_nan():
     assert only_ignored.sum() == 0 and math.isnan(metrics.mean_iou(only_ignored))
 
 
-def test_agrees_with_torchmetrics_on_random_frames_with_absent_classes_and_ignored_pixels():
-    rng = np.random.default_rng(7)
-    classes = 6
-    accumulator = metrics.ConfusionAccumulator(classes)
-    reference = MulticlassJaccardIndex(num_classes=classes, average="macro", ignore_index=IGNORE)
-    reference_per_class = MulticlassJaccardIndex(num_classes=classes, average="none", ignore_index=IGNORE)
-    for _ in range(4):
-        # Classes 4 and 5 never occur; about a tenth of the pixels are ignored.
-        truth = rng.integers(0, 4, size=(17, 23))
-        truth[rng.random(truth.shape) < 0.1] = IGNORE
-        prediction = np.where(rng.random(truth.shape) < 0.6, truth, rng.integers(0, 4, size=truth.shape))
-        prediction[truth == IGNORE] = rng.integers(0, classes, size=int((truth == IGNORE).sum()))
-        accumulator.add(prediction, truth)
-        reference.update(torch.from_numpy(prediction), torch.from_numpy(truth))
-        reference_per_class.update(torch.from_numpy(prediction), torch.from_numpy(truth))
-    assert accumulator.miou() == pytest.approx(float(reference.compute()), abs=1e-6)
-    ious = accumulator.per_class()
-    assert np.isnan(ious[4:]).all()
-    np.testing.assert_allclose(ious[:4], reference_per_class.compute().numpy()[:4], atol=1e-6)
-
-
-@pytest.mark.parametrize("prediction, truth", [
-    (np.array([[0, 3]]), np.array([[0, 1]])),
-    (np.array([[0, -1]]), np.array([[0, 1]])),
-    (np.array([[0, 1]]), np.array([[0, 3]])),
-    (np.array([[0, 1]]), np.array([[-1, 1]])),
+@pytest.mark.parametrize("prediction, truth, complaint", [
+    (np.array([[0, 3]]), np.array([[0, 1]]), "prediction holds class 3, outside 0..2"),
+    (np.array([[0, -1]]), np.array([[0, 1]]), "prediction holds class 0, outside 0..2"),
+    (np.array([[0, 1]]), np.array([[0, 3]]), "ground truth holds class 3, outside 0..2"),
+    (np.array([[0, 1]]), np.array([[-1, 1]]), "ground truth holds class 1, outside 0..2"),
 ])
-def test_classes_outside_the_range_are_refused(prediction, truth):
-    with pytest.raises(ValueError):
+def test_classes_outside_the_range_are_refused(prediction, truth, complaint):
+    with pytest.raises(ValueError) as error:
         metrics.confusion_matrix(prediction, truth, 3)
+    assert str(error.value) == complaint
 
 
 def test_shapes_must_agree_and_the_largest_class_is_valid():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError) as error:
         metrics.confusion_matrix(np.zeros((2, 3), int), np.zeros((3, 2), int), 3)
+    assert str(error.value) == "prediction (2, 3) and ground truth (3, 2) differ in shape"
     top = metrics.confusion_matrix(np.array([[2]]), np.array([[2]]), 3)
     assert top[2, 2] == 1 and top.sum() == 1
     empty = metrics.confusion_matrix(np.array([[5]]), np.array([[IGNORE]]), 3)

@@ -1,0 +1,130 @@
+"""Mutation testing of the modules that compute the reported figures (docs/testing.md).
+
+    python -m bench.mutation [MODULE ...] [--out DIR] [--tests-from DIR]
+
+For each module (default: all of MODULES) a copy of the working tree is made under DIR
+(default bench/results/mutation), mutmut 2 (the `mutation` extra: `pip install -e '.[mutation]'`)
+plants its mutants one at a time in the copy, and the module's own test files run against each,
+stopping at the first failure. The score is killed / (mutants - equivalent), where timeouts
+count as killed and the equivalent mutants are those listed in EQUIVALENT (each with why, in
+docs/testing.md). Writes DIR/MODULE.json (every mutant: id, line, status, diff) and prints a
+Markdown table. Not part of CI: on 2 cores the five modules take about an hour.
+
+`--tests-from DIR` takes the test files from another tree (e.g. an older checkout) while the
+module comes from this one, or the other way round with `--source-from DIR`; both default to
+this repository.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: Module -> (the path mutmut mutates, the test files run against each mutant, in order).
+MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "metrics": ("skyseg_edge/metrics.py", ("tests/test_figures_metrics.py", "tests/test_figures_metrics_reference.py",
+                                           "tests/test_evaluation_tables.py")),
+    "records": ("skyseg_edge/nodes/records.py", ("tests/test_figures_records.py",)),
+    "link": ("skyseg_edge/emulation/link.py", ("tests/test_emulation_link.py", "tests/test_figures_link.py")),
+    "fusion": ("skyseg_edge/fusion.py", ("tests/test_fusion.py", "tests/test_figures_fusion.py")),
+    "protocol": ("skyseg_edge/protocol", ("tests/test_protocol.py", "tests/test_figures_protocol.py",
+                                          "tests/test_protocol_fuzz.py")),
+}
+
+#: Mutants shown to be equivalent (same behaviour for every input), by module: the source line
+#: as mutmut shows it before and after, for matching across runs (mutant ids are not stable).
+EQUIVALENT: dict[str, list[tuple[str, str]]] = {}
+
+_KILLED = {"ok_killed", "bad_timeout", "ok_suspicious"}
+
+
+def _copy_tree(source: Path, tests: Path, target: Path) -> None:
+    if target.exists():
+        shutil.rmtree(target)
+    ignore = shutil.ignore_patterns(".venv", ".git", "__pycache__", "*.egg-info", ".pytest_cache", ".hypothesis",
+                                    "results", "runs", ".mutmut-cache", "mutants")
+    shutil.copytree(source, target, ignore=ignore)
+    if tests != source:
+        shutil.rmtree(target / "tests")
+        shutil.copytree(tests / "tests", target / "tests", ignore=ignore)
+
+
+def _mutants(cache: Path) -> list[dict]:
+    with sqlite3.connect(cache) as db:
+        rows = db.execute(
+            "select Mutant.id, Mutant.status, Line.line_number, Line.line, SourceFile.filename from Mutant"
+            " join Line on Mutant.line = Line.id join SourceFile on Line.sourcefile = SourceFile.id"
+            " order by Mutant.id").fetchall()
+    return [{"id": i, "status": status, "line_number": number + 1, "line": line, "file": file}
+            for i, status, number, line, file in rows]
+
+
+def _show(work: Path, mutant_id: int) -> str:
+    shown = subprocess.run([sys.executable, "-m", "mutmut", "show", str(mutant_id)], cwd=work,
+                           capture_output=True, text=True)
+    return shown.stdout.strip()
+
+
+def _is_equivalent(module: str, diff: str) -> bool:
+    removed = [line[1:].strip() for line in diff.splitlines() if line.startswith("-") and not line.startswith("---")]
+    added = [line[1:].strip() for line in diff.splitlines() if line.startswith("+") and not line.startswith("+++")]
+    return any(before in removed and after in added for before, after in EQUIVALENT.get(module, []))
+
+
+def run_module(module: str, out: Path, source: Path, tests: Path) -> dict:
+    path, test_files = MODULES[module]
+    work = out / f"work-{module}"
+    _copy_tree(source, tests, work)
+    runner = f"{sys.executable} -m pytest -x -q -p no:cacheprovider " + " ".join(test_files)
+    started = time.monotonic()
+    subprocess.run([sys.executable, "-m", "mutmut", "run", "--paths-to-mutate", path, "--tests-dir", "tests",
+                    "--runner", runner, "--no-progress", "--simple-output"], cwd=work,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    mutants = _mutants(work / ".mutmut-cache")
+    for mutant in mutants:
+        if mutant["status"] not in _KILLED:
+            mutant["diff"] = _show(work, mutant["id"])
+            mutant["equivalent"] = _is_equivalent(module, mutant["diff"])
+    equivalent = sum(1 for m in mutants if m.get("equivalent"))
+    killed = sum(1 for m in mutants if m["status"] in _KILLED)
+    counted = len(mutants) - equivalent
+    report = {
+        "module": module, "path": path, "tests": list(test_files), "mutants": len(mutants), "killed": killed,
+        "equivalent": equivalent, "survived": counted - killed,
+        "score_pct": round(100 * killed / counted, 1) if counted else None,
+        "duration_s": round(time.monotonic() - started, 1), "runner": runner, "all": mutants,
+    }
+    (out / f"{module}.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.mutation", description=__doc__.split("\n\n")[0])
+    parser.add_argument("modules", nargs="*", metavar="MODULE", help=f"of {', '.join(MODULES)} (default: all)")
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "mutation")
+    parser.add_argument("--source-from", type=Path, default=ROOT)
+    parser.add_argument("--tests-from", type=Path, default=ROOT)
+    args = parser.parse_args(argv)
+    unknown = [m for m in args.modules if m not in MODULES]
+    if unknown:
+        parser.error(f"unknown modules {unknown}; known: {', '.join(MODULES)}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    print("| module | mutants | killed | equivalent | survived | score |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+    for module in args.modules or MODULES:
+        r = run_module(module, args.out, args.source_from.resolve(), args.tests_from.resolve())
+        print(f"| {module} | {r['mutants']} | {r['killed']} | {r['equivalent']} | {r['survived']} | "
+              f"{r['score_pct']}% |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
