@@ -10,7 +10,8 @@ count as killed and the equivalent mutants are those listed in EQUIVALENT (each 
 docs/testing.md). Writes DIR/MODULE.json (every mutant: id, line, status, diff) and prints a
 Markdown table. Not part of CI: on 2 cores the five modules take about an hour.
 
-`--tests-from DIR` takes the test files from another tree (e.g. an older checkout) while the
+`--again` keeps the last run's mutants and results and tests the survivors again against the
+current test files (after adding tests). `--tests-from DIR` takes the test files from another tree (e.g. an older checkout) while the
 module comes from this one, or the other way round with `--source-from DIR`; both default to
 this repository.
 """
@@ -79,10 +80,15 @@ def _is_equivalent(module: str, diff: str) -> bool:
     return any(before in removed and after in added for before, after in EQUIVALENT.get(module, []))
 
 
-def run_module(module: str, out: Path, source: Path, tests: Path) -> dict:
+def run_module(module: str, out: Path, source: Path, tests: Path, again: bool = False) -> dict:
     path, test_files = MODULES[module]
     work = out / f"work-{module}"
-    _copy_tree(source, tests, work)
+    if again and (work / ".mutmut-cache").exists():
+        # mutmut keeps killed mutants killed and tests the others again against the new tests.
+        shutil.rmtree(work / "tests")
+        shutil.copytree(tests / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
+    else:
+        _copy_tree(source, tests, work)
     runner = f"{sys.executable} -m pytest -x -q -p no:cacheprovider " + " ".join(test_files)
     started = time.monotonic()
     subprocess.run([sys.executable, "-m", "mutmut", "run", "--paths-to-mutate", path, "--tests-dir", "tests",
@@ -112,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "mutation")
     parser.add_argument("--source-from", type=Path, default=ROOT)
     parser.add_argument("--tests-from", type=Path, default=ROOT)
+    parser.add_argument("--again", action="store_true",
+                        help="keep the last run's mutants and results; test the survivors against the current tests")
     args = parser.parse_args(argv)
     unknown = [m for m in args.modules if m not in MODULES]
     if unknown:
@@ -120,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| module | mutants | killed | equivalent | survived | score |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for module in args.modules or MODULES:
-        r = run_module(module, args.out, args.source_from.resolve(), args.tests_from.resolve())
+        r = run_module(module, args.out, args.source_from.resolve(), args.tests_from.resolve(), args.again)
         print(f"| {module} | {r['mutants']} | {r['killed']} | {r['equivalent']} | {r['survived']} | "
               f"{r['score_pct']}% |", flush=True)
     return 0

@@ -163,3 +163,33 @@ def test_shape_mismatches_are_errors():
     with pytest.raises(ValueError, match="unknown fusion method 'mean'"):
         fusion.fuse_refinements(np.zeros((3, 4), np.int16), np.zeros((3, 4), np.float32), {}, "mean")
     assert fusion.FUSION_METHODS == ("replacement", "probability") and fusion.COARSE_SOURCE == -1
+
+
+def test_error_messages_name_the_problem_exactly():
+    def message(*args):
+        with pytest.raises(ValueError) as error:
+            fusion.fuse_refinements(*args)
+        return str(error.value)
+
+    labels, probabilities = np.zeros((3, 4), np.int16), np.zeros((3, 4), np.float32)
+    assert message(labels, np.zeros((4, 3), np.float32), {}) == \
+        "coarse labels (3, 4) and probabilities (4, 3) differ"
+    assert message(labels, probabilities, {}, "mean") == \
+        "unknown fusion method 'mean'; valid: replacement, probability"
+    bad_shapes = fusion.Refinement(box=(0, 0, 2, 2), labels=np.zeros((2, 2), np.int16),
+                                   probabilities=np.zeros((2, 3), np.float32))
+    assert message(labels, probabilities, {0: bad_shapes}) == "refinement labels (2, 2) and probabilities (2, 3) differ"
+    outside = fusion.Refinement(box=(0, 0, 5, 2), labels=np.zeros((2, 2), np.int16),
+                                probabilities=np.zeros((2, 2), np.float32))
+    assert message(labels, probabilities, {0: outside}) == "refinement box (0, 0, 5, 2) lies outside the 4x3 fused map"
+
+
+def test_refinements_and_fused_maps_are_frozen():
+    import dataclasses
+
+    refinement = fusion.Refinement(box=(0, 0, 1, 1), labels=np.zeros((1, 1), np.int16),
+                                   probabilities=np.zeros((1, 1), np.float32))
+    fused = fusion.fuse_refinements(np.zeros((1, 1), np.int16), np.zeros((1, 1), np.float32), {0: refinement})
+    for value, name in ((refinement, "box"), (fused, "labels")):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(value, name, None)
