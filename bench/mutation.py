@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sqlite3
 import subprocess
@@ -45,6 +46,9 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
 EQUIVALENT: dict[str, list[tuple[str, str]]] = {}
 
 _KILLED = {"ok_killed", "bad_timeout", "ok_suspicious"}
+
+#: pytest's plugin autoload costs three times the CPU of these test files; none needs a plugin.
+_ENV = {**os.environ, "PYTEST_DISABLE_PLUGIN_AUTOLOAD": "1"}
 
 
 def _copy_tree(source: Path, tests: Path, target: Path) -> None:
@@ -89,11 +93,14 @@ def run_module(module: str, out: Path, source: Path, tests: Path, again: bool = 
         shutil.copytree(tests / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
     else:
         _copy_tree(source, tests, work)
-    runner = f"{sys.executable} -m pytest -x -q -p no:cacheprovider " + " ".join(test_files)
+    # mutmut 2 counts only exit status 1 as killed; pytest exits 2 when a mutant breaks the
+    # collection (a test module that encodes at import), so any failure is mapped to 1.
+    runner = (f"{sys.executable} -c \"import sys, pytest; sys.exit(1 if pytest.main(sys.argv[1:]) else 0)\" "
+              "-x -q -p no:cacheprovider " + " ".join(test_files))
     started = time.monotonic()
     subprocess.run([sys.executable, "-m", "mutmut", "run", "--paths-to-mutate", path, "--tests-dir", "tests",
                     "--runner", runner, "--no-progress", "--simple-output"], cwd=work,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=_ENV)
     mutants = _mutants(work / ".mutmut-cache")
     for mutant in mutants:
         if mutant["status"] not in _KILLED:

@@ -191,3 +191,63 @@ def test_loss_resends_fragments_of_a_partial_last_fragment_in_proportion():
     assert total / 400 == pytest.approx(3.0, rel=0.15)  # negative binomial: n * loss / (1 - loss)
     lossless = LinkModel(LinkProfile(name="x", rate_bit_s=8e3, fragment_bytes=1000), seed=0)
     assert lossless.schedule("a", "b", 2_500, 0.0).retransmitted_fragments == 0
+
+
+def test_sharing_values_and_frozen_profiles():
+    import dataclasses
+
+    assert [s.value for s in Sharing] == ["link", "radio", "swarm"]
+    assert Sharing("radio") is Sharing.RADIO and str(Sharing.SWARM) == "swarm"
+    plain = LinkProfile(name="x", rate_bit_s=1.0)
+    assert plain.source == "" and plain.sharing is Sharing.RADIO
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plain.loss = 0.5  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(("fields", "message"), [
+    ({"rate_bit_s": 0}, "link 'x': rate must be positive, got 0 bit/s"),
+    ({"latency_ms": -1.0}, "link 'x': latency must be >= 0, got -1.0 ms"),
+    ({"latency_ms": 1.0, "jitter_ms": 2.0},
+     "link 'x': jitter must be in [0, latency], got jitter 2.0 ms with latency 1.0 ms "
+     "(the delay latency +- jitter must stay >= 0)"),
+    ({"loss": 1.0}, "link 'x': loss must be in [0, 1), got 1.0"),
+    ({"fragment_bytes": 0}, "link 'x': fragment size must be >= 1 byte, got 0"),
+])
+def test_profile_errors_say_exactly_what_is_wrong(fields, message):
+    with pytest.raises(ValueError) as error:
+        LinkProfile(name="x", **{"rate_bit_s": 1e6, **fields})
+    assert str(error.value) == message
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("", "empty link profile or empty item in ''"),
+    ("rate=1mbit,", "empty link profile or empty item in 'rate=1mbit,'"),
+    ("wifi-5g", "unknown link profile 'wifi-5g'; known: ideal, wifi-a2g-300m, wifi-a2a, or key=value items"),
+    ("rate=1mbit,speed=3", "bad link item 'speed=3' in 'rate=1mbit,speed=3': expected key=value with key one of "
+                           "rate, latency, jitter, loss, shared, fragment"),
+    ("rate=1mbit,latency", "bad link item 'latency' in 'rate=1mbit,latency': expected key=value with key one of "
+                           "rate, latency, jitter, loss, shared, fragment"),
+    ("rate=1mbit,rate=2mbit", "link item 'rate' given twice in 'rate=1mbit,rate=2mbit'"),
+    ("latency=2ms", "custom link 'latency=2ms' needs a rate, e.g. rate=24mbit"),
+    ("rate=1mbit,shared=maybe", "bad shared 'maybe': expected one of yes, no, swarm"),
+    ("rate=24", "bad rate '24': expected a number with one of the units bit, kbit, mbit, gbit"),
+    ("rate=1mbit,latency=2", "bad latency '2': expected a number with one of the units us, ms, s"),
+    ("rate=1mbit,jitter=x", "bad jitter 'x': expected a number with one of the units us, ms, s"),
+    ("rate=1mbit,loss=lots", "bad loss 'lots': expected a fraction such as 0.01 or a percentage such as 1%"),
+    ("rate=1mbit,fragment=1.5", "bad fragment '1.5': expected a whole number of bytes"),
+])
+def test_parse_errors_exactly(text, message):
+    with pytest.raises(ValueError) as error:
+        parse_link_profile(text)
+    assert str(error.value) == message
+
+
+def test_schedule_errors_exactly():
+    links = LinkModel(LinkProfile(name="x", rate_bit_s=1e6))
+    with pytest.raises(ValueError) as error:
+        links.schedule("a", "a", 1, 0.0)
+    assert str(error.value) == "a link needs two different nodes, got 'a' -> 'a'"
+    with pytest.raises(ValueError) as error:
+        links.schedule("a", "b", -1, 0.0)
+    assert str(error.value) == "message size must be >= 0 bytes, got -1"
+    assert links.schedule("a", "b", 0, 0.0).nbytes == 0

@@ -322,3 +322,20 @@ def test_a_header_over_the_limit_is_refused_when_encoding(monkeypatch):
     monkeypatch.setattr(protocol.codec, "MAX_HEADER_BYTES", size - 8)
     with pytest.raises(ValueError, match=f"at most {size - 8} allowed"):
         encode(result(), swarm="s", sender="n")
+
+
+def test_the_wire_constants():
+    assert protocol.SCHEMA_VERSION == 1
+    assert protocol.codec.DATA_ALIGN_BYTES == 8 and protocol.codec.MAX_HEADER_BYTES == 4096
+    assert protocol.codec.MAX_NAME_CHARS == 128
+    assert (protocol.RESULT_BYTES_PER_PIXEL, protocol.BN_BYTES_PER_CHANNEL, protocol.PAPER_BN_CHANNELS) == (6, 4, 17_872)
+    assert protocol.messages.MAX_TIMINGS == 32 and protocol.messages.MAX_TIMING_NAME_CHARS == 64
+    assert protocol.messages.MAX_FINGERPRINT_CHARS == 128
+    assert (protocol.messages.MAX_LATITUDE_DEG, protocol.messages.MAX_LONGITUDE_DEG) == (90.0, 180.0)
+    assert protocol.codec.HEADER_FIELDS == {"schema_version", "msg_type", "swarm", "sender", "frame_id",
+                                            "sent_wall_ns", "sent_device_ms", "body", "arrays"}
+    assert protocol.codec.ARRAY_FIELDS == {"dtype", "shape", "offset", "nbytes"}
+    assert protocol.MESSAGE_TYPES == {"patch_request": PatchRequest, "result": RefinementResult, "bnstats": BnStats}
+    payload = encode(request(), swarm="skyseg", sender="leader")
+    assert payload[:17] == b"\x89\xaeschema_version\x01"
+    assert payload[17:40] == b"\xa8msg_type\xadpatch_request"
