@@ -13,7 +13,8 @@ Markdown table. Not part of CI: on 2 cores the five modules take about an hour.
 `--again` keeps the last run's mutants and results and tests the survivors again against the
 current test files (after adding tests). `--tests-from DIR` takes the test files from another tree (e.g. an older checkout) while the
 module comes from this one, or the other way round with `--source-from DIR`; both default to
-this repository.
+this repository. `--sample N [--seed S]` tests a seeded random sample of N mutants per module
+(for the slow runs; DIR/MODULE-sample.json).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
+import shlex
 import shutil
 import sqlite3
 import subprocess
@@ -48,7 +51,7 @@ EQUIVALENT: dict[str, list[tuple[str, str]]] = {}
 _KILLED = {"ok_killed", "bad_timeout", "ok_suspicious"}
 
 #: pytest's plugin autoload costs three times the CPU of these test files; none needs a plugin.
-_ENV = {**os.environ, "PYTEST_DISABLE_PLUGIN_AUTOLOAD": "1"}
+_ENV = {**os.environ, "PYTEST_DISABLE_PLUGIN_AUTOLOAD": "1", "PYTHONDONTWRITEBYTECODE": "1"}
 
 
 def _copy_tree(source: Path, tests: Path, target: Path) -> None:
@@ -84,6 +87,57 @@ def _is_equivalent(module: str, diff: str) -> bool:
     return any(before in removed and after in added for before, after in EQUIVALENT.get(module, []))
 
 
+def _runner(test_files: tuple[str, ...]) -> list[str]:
+    # mutmut 2 counts only exit status 1 as killed; pytest exits 2 when a mutant breaks the
+    # collection (a test module that encodes at import), so any failure is mapped to 1.
+    return [sys.executable, "-c", "import sys, pytest; sys.exit(1 if pytest.main(sys.argv[1:]) else 0)",
+            "-x", "-q", "-p", "no:cacheprovider", *test_files]
+
+
+def sample_module(module: str, out: Path, source: Path, tests: Path, size: int, seed: int) -> dict:
+    """The score on a seeded random sample of `size` of the module's mutants (mutmut's mutation
+    operators, applied and tested one at a time here): for runs too long to test every mutant."""
+    from mutmut import ALL, Context, list_mutations, mutate
+
+    path, test_files = MODULES[module]
+    work = out / f"sample-{module}"
+    _copy_tree(source, tests, work)
+    test_files = tuple(name for name in test_files if (work / name).exists())  # an older tree has fewer
+    files = [path] if path.endswith(".py") else sorted(str(f.relative_to(work)) for f in (work / path).rglob("*.py"))
+    everything = []
+    for name in files:
+        text = (work / name).read_text()
+        everything += [(name, mutation_id) for mutation_id in list_mutations(Context(source=text, filename=name,
+                                                                                      mutation_id=ALL))]
+    chosen = sorted(random.Random(seed).sample(range(len(everything)), min(size, len(everything))))
+    started = time.monotonic()
+    mutants = []
+    for number in chosen:
+        name, mutation_id = everything[number]
+        original = (work / name).read_text()
+        mutated, _ = mutate(Context(source=original, filename=name, mutation_id=mutation_id))
+        (work / name).write_text(mutated)
+        try:
+            code = subprocess.run(_runner(test_files), cwd=work, env=_ENV, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, timeout=600).returncode
+            status = "ok_killed" if code else "bad_survived"
+        except subprocess.TimeoutExpired:
+            status = "bad_timeout"
+        finally:
+            (work / name).write_text(original)
+        diff = [f"-{a}" for a in original.splitlines()[mutation_id.line_number:mutation_id.line_number + 1]]
+        diff += [f"+{b}" for b in mutated.splitlines()[mutation_id.line_number:mutation_id.line_number + 1]]
+        mutants.append({"number": number, "file": name, "line_number": mutation_id.line_number + 1,
+                        "status": status, "diff": "\n".join(diff)})
+    killed = sum(1 for m in mutants if m["status"] in _KILLED)
+    report = {"module": module, "path": path, "tests": list(test_files), "population": len(everything),
+              "sample": len(mutants), "seed": seed, "killed": killed,
+              "score_pct": round(100 * killed / len(mutants), 1) if mutants else None,
+              "duration_s": round(time.monotonic() - started, 1), "all": mutants}
+    (out / f"{module}-sample.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
 def run_module(module: str, out: Path, source: Path, tests: Path, again: bool = False) -> dict:
     path, test_files = MODULES[module]
     work = out / f"work-{module}"
@@ -93,10 +147,8 @@ def run_module(module: str, out: Path, source: Path, tests: Path, again: bool = 
         shutil.copytree(tests / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
     else:
         _copy_tree(source, tests, work)
-    # mutmut 2 counts only exit status 1 as killed; pytest exits 2 when a mutant breaks the
-    # collection (a test module that encodes at import), so any failure is mapped to 1.
-    runner = (f"{sys.executable} -c \"import sys, pytest; sys.exit(1 if pytest.main(sys.argv[1:]) else 0)\" "
-              "-x -q -p no:cacheprovider " + " ".join(test_files))
+    test_files = tuple(name for name in test_files if (work / name).exists())  # an older tree has fewer
+    runner = " ".join(shlex.quote(part) for part in _runner(test_files))
     started = time.monotonic()
     subprocess.run([sys.executable, "-m", "mutmut", "run", "--paths-to-mutate", path, "--tests-dir", "tests",
                     "--runner", runner, "--no-progress", "--simple-output"], cwd=work,
@@ -125,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "mutation")
     parser.add_argument("--source-from", type=Path, default=ROOT)
     parser.add_argument("--tests-from", type=Path, default=ROOT)
+    parser.add_argument("--sample", type=int, metavar="N",
+                        help="test a seeded random sample of N mutants per module instead of all")
+    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--again", action="store_true",
                         help="keep the last run's mutants and results; test the survivors against the current tests")
     args = parser.parse_args(argv)
@@ -135,6 +190,12 @@ def main(argv: list[str] | None = None) -> int:
     print("| module | mutants | killed | equivalent | survived | score |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
     for module in args.modules or MODULES:
+        if args.sample:
+            r = sample_module(module, args.out, args.source_from.resolve(), args.tests_from.resolve(),
+                              args.sample, args.seed)
+            print(f"| {module} | {r['sample']} of {r['population']} (sample) | {r['killed']} | - | "
+                  f"{r['sample'] - r['killed']} | {r['score_pct']}% |", flush=True)
+            continue
         r = run_module(module, args.out, args.source_from.resolve(), args.tests_from.resolve(), args.again)
         print(f"| {module} | {r['mutants']} | {r['killed']} | {r['equivalent']} | {r['survived']} | "
               f"{r['score_pct']}% |", flush=True)

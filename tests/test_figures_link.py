@@ -251,3 +251,13 @@ def test_schedule_errors_exactly():
         links.schedule("a", "b", -1, 0.0)
     assert str(error.value) == "message size must be >= 0 bytes, got -1"
     assert links.schedule("a", "b", 0, 0.0).nbytes == 0
+
+
+def test_the_named_profiles_cite_their_sources():
+    assert LINK_PROFILES["ideal"].source == (
+        "no link: delivery at the send time (the paper's latencies count no communication)")
+    assert LINK_PROFILES["wifi-a2g-300m"].source == (
+        "Yanmaz et al., IEEE INFOCOM 2013: about 12 Mbit/s air-to-ground at about 300 m, 5 GHz 802.11n")
+    assert LINK_PROFILES["wifi-a2a"].source == (
+        "assumed: twice the 300 m air-to-ground throughput of Yanmaz et al. (INFOCOM 2013) "
+        "for UAVs in one formation; airborne 802.11n far below nominal (Asadpour et al., WiNTECH 2013)")

@@ -234,3 +234,15 @@ def test_frame_log_writes_one_json_line_per_record(tmp_path):
     in_memory.add({"frame": 0})
     in_memory.close()
     assert in_memory.records == [{"frame": 0}]
+
+
+def test_bytes_per_follower_per_frame_are_whole_bytes_rounded_down():
+    records = [record(0, [True, True, True])]
+    counters = leader_counters(requests=3, results=3)
+    counters["received"]["by_type"]["result"] = tally(3, 3001)
+    reports = [follower_counters(1), follower_counters(1)]
+    reports[0]["sent"]["by_type"]["bnstats"] = tally(2, 1000)
+    reports[1]["sent"]["by_type"]["bnstats"] = tally(2, 1001)
+    per_follower = summarise(records, counters, reports, followers=3)["bytes_per_follower_per_frame"]
+    assert per_follower == {"result": 1000, "bnstats": 667}
+    assert all(type(value) is int for value in per_follower.values())
