@@ -41,7 +41,7 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     "link": ("skyseg_edge/emulation/link.py", ("tests/test_emulation_link.py", "tests/test_figures_link.py")),
     "fusion": ("skyseg_edge/fusion.py", ("tests/test_fusion.py", "tests/test_figures_fusion.py")),
     "protocol": ("skyseg_edge/protocol", ("tests/test_protocol.py", "tests/test_figures_protocol.py",
-                                          "tests/test_protocol_fuzz.py")),
+                                          "tests/test_figures_protocol_messages.py", "tests/test_protocol_fuzz.py")),
 }
 
 #: Mutants shown to be equivalent (same behaviour for every input), by module: the source line
