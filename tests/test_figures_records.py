@@ -246,3 +246,23 @@ def test_bytes_per_follower_per_frame_are_whole_bytes_rounded_down():
     per_follower = summarise(records, counters, reports, followers=3)["bytes_per_follower_per_frame"]
     assert per_follower == {"result": 1000, "bnstats": 667}
     assert all(type(value) is int for value in per_follower.values())
+
+
+def test_a_mission_without_cells_or_with_one_pixel_of_truth():
+    no_cells = [record(0, []), record(1, [])]
+    summary = summarise(no_cells, leader_counters(requests=0, results=0), [follower_counters(0)])
+    assert summary["bytes_per_follower_per_frame"] == {"result": 0, "bnstats": 0}
+    one_pixel = np.zeros((3, 3), dtype=np.int64)
+    one_pixel[1, 1] = 1
+    summary = summarise(no_cells, leader_counters(requests=0, results=0), confusion=one_pixel)
+    assert summary["miou"] == 100.0 and summary["iou_per_class"] == {"a": None, "b": 100.0, "c": None}
+
+
+def test_frame_log_makes_nested_folders_and_reuses_an_existing_one(tmp_path):
+    nested = tmp_path / "runs" / "demo"
+    frame_records.FrameLog(nested).close()
+    assert (nested / "frames.jsonl").exists()
+    again = frame_records.FrameLog(nested)
+    again.add({"frame": 0})
+    again.close()
+    assert (nested / "frames.jsonl").read_text() == '{"frame": 0}\n'
