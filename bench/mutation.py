@@ -46,7 +46,27 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
 
 #: Mutants shown to be equivalent (same behaviour for every input), by module: the source line
 #: as mutmut shows it before and after, for matching across runs (mutant ids are not stable).
-EQUIVALENT: dict[str, list[tuple[str, str]]] = {}
+EQUIVALENT: dict[str, list[tuple[str, str]]] = {
+    "metrics": [
+        # numpy (2.x) takes any negative size in reshape as the one inferred dimension.
+        ("truth = ground_truth.reshape(-1).astype(np.int64)", "truth = ground_truth.reshape(-2).astype(np.int64)"),
+        ("pred = prediction.reshape(-1).astype(np.int64)", "pred = prediction.reshape(-2).astype(np.int64)"),
+    ],
+    "link": [
+        # The annotation of a local variable is never evaluated (PEP 526).
+        ("base: LinkProfile | None = None", "base: LinkProfile & None = None"),
+        # Without a match the next line raises whatever the unit is.
+        ('unit = match.group(2).lower() if match else ""', 'unit = match.group(2).lower() if match else "XXXX"'),
+    ],
+    "protocol": [
+        # A message has at most two arrays: the second starts at the first's size either way, and
+        # the running offset is not used after the last one.
+        ("offset += array.nbytes", "offset = array.nbytes"),
+        # msgpack writes every float as 9 bytes: the stamp used for the size does not change it.
+        ("header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=0.0)",
+         "header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=1.0)"),
+    ],
+}
 
 _KILLED = {"ok_killed", "bad_timeout", "ok_suspicious"}
 

@@ -250,3 +250,51 @@ def test_every_rejection_says_exactly_what_was_wrong(case, call, error, message)
         assert str(raised.value).startswith(message)
     else:
         assert str(raised.value) == message
+
+
+def test_more_exact_messages():
+    def message(call):
+        with pytest.raises(ValueError) as raised:
+            call()
+        return str(raised.value)
+
+    assert message(lambda: encode(result(), swarm="s", sender="n" * 129)) == \
+        "sender must have 1 to 128 characters, got 129"
+    assert message(lambda: decode(changed(result(), extra=1, more=2))) == \
+        "header: missing fields [], unknown fields ['extra', 'more']"
+    int_key = msgpack.packb({1: "x"})
+    assert message(lambda: decode(int_key + bytes(-len(int_key) % 8))).startswith("header is not msgpack: ValueError")
+
+
+def test_a_header_of_exactly_the_limit_is_accepted(monkeypatch):
+    from skyseg_edge.protocol import codec
+
+    message = result()
+    header, _ = split(encode(message, swarm="s", sender="n"))
+    size = len(msgpack.packb(header))
+    monkeypatch.setattr(codec, "MAX_HEADER_BYTES", size)
+    assert decode(encode(message, swarm="s", sender="n")).message.hw == (4, 6)
+    monkeypatch.setattr(codec, "MAX_HEADER_BYTES", size - 1)
+    with pytest.raises(ValueError) as raised:
+        encode(message, swarm="s", sender="n")
+    assert str(raised.value) == f"header is {size} bytes, at most {size - 1} allowed"
+
+
+def test_envelopes_are_frozen_and_compared_by_identity():
+    import dataclasses
+
+    payload = encode(request(), swarm="s", sender="leader")
+    first, second = decode(payload), decode(payload)
+    assert first.message == second.message and first != second and first == first
+    assert first.sent_device_ms == 0.0  # the default stamp
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        first.sender = "x"
+
+
+def test_field_defaults_accept_every_finite_number_and_int64():
+    assert fields.as_float(-1e300, "x") == -1e300 and fields.as_float(1e300, "x") == 1e300
+    assert fields.as_float(np.float16(-2.5), "x") == -2.5 and fields.as_float(np.int8(-3), "x") == -3.0
+    assert fields.as_int(0, "n") == 0 and fields.as_int(2**63 - 1, "n") == 2**63 - 1
+    assert fields.as_int(np.int64(-4), "n", minimum=-5) == -4
+    assert fields.as_sequence(np.array([1, 2]), "s", 2) == [1, 2]
+    assert fields.as_text("x" * 3, "t", max_chars=3) == "xxx"
