@@ -40,8 +40,8 @@ MODULES: dict[str, tuple[str, tuple[str, ...]]] = {
     "records": ("skyseg_edge/nodes/records.py", ("tests/test_figures_records.py",)),
     "link": ("skyseg_edge/emulation/link.py", ("tests/test_emulation_link.py", "tests/test_figures_link.py")),
     "fusion": ("skyseg_edge/fusion.py", ("tests/test_fusion.py", "tests/test_figures_fusion.py")),
-    "protocol": ("skyseg_edge/protocol", ("tests/test_protocol.py", "tests/test_figures_protocol.py",
-                                          "tests/test_figures_protocol_messages.py", "tests/test_protocol_fuzz.py")),
+    "protocol": ("skyseg_edge/protocol", ("tests/test_figures_protocol_messages.py", "tests/test_figures_protocol.py",
+                                          "tests/test_protocol.py", "tests/test_protocol_fuzz.py")),
 }
 
 #: Mutants shown to be equivalent (same behaviour for every input), by module: the source line
@@ -107,11 +107,16 @@ def _is_equivalent(module: str, diff: str) -> bool:
     return any(before in removed and after in added for before, after in EQUIVALENT.get(module, []))
 
 
+#: Runs the test files one after another in one process and stops at the first that fails, so a
+#: mutant the first file kills never pays for collecting the others (torch, hypothesis); any
+#: failure exits 1, the only status mutmut 2 counts as killed (pytest exits 2 when a mutant
+#: breaks the collection, e.g. of a test module that encodes at import).
+_STAGES = ("import sys, pytest; sys.exit(next((1 for f in sys.argv[1:] "
+           "if pytest.main(['-x', '-q', '-p', 'no:cacheprovider', f])), 0))")
+
+
 def _runner(test_files: tuple[str, ...]) -> list[str]:
-    # mutmut 2 counts only exit status 1 as killed; pytest exits 2 when a mutant breaks the
-    # collection (a test module that encodes at import), so any failure is mapped to 1.
-    return [sys.executable, "-c", "import sys, pytest; sys.exit(1 if pytest.main(sys.argv[1:]) else 0)",
-            "-x", "-q", "-p", "no:cacheprovider", *test_files]
+    return [sys.executable, "-c", _STAGES, *test_files]
 
 
 def sample_module(module: str, out: Path, source: Path, tests: Path, size: int, seed: int) -> dict:
