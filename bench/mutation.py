@@ -65,6 +65,11 @@ EQUIVALENT: dict[str, list[tuple[str, str]]] = {
         # msgpack writes every float as 9 bytes: the stamp used for the size does not change it.
         ("header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=0.0)",
          "header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=1.0)"),
+        # This line runs only when the sizes differ, so < and <= agree.
+        ('problem = "truncated" if data_bytes < end else "followed by trailing bytes"',
+         'problem = "truncated" if data_bytes <= end else "followed by trailing bytes"'),
+        # numpy's min and max both propagate NaN: one NaN anywhere makes both NaN.
+        ("if np.isnan(p_low) or np.isnan(p_high):", "if np.isnan(p_low) and np.isnan(p_high):"),
     ],
 }
 

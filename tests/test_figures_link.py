@@ -261,3 +261,48 @@ def test_the_named_profiles_cite_their_sources():
     assert LINK_PROFILES["wifi-a2a"].source == (
         "assumed: twice the 300 m air-to-ground throughput of Yanmaz et al. (INFOCOM 2013) "
         "for UAVs in one formation; airborne 802.11n far below nominal (Asadpour et al., WiNTECH 2013)")
+
+
+def test_the_default_seed_is_zero():
+    profile = LinkProfile(name="x", rate_bit_s=8e6, latency_ms=4.0, jitter_ms=2.0, loss=0.2, sharing=Sharing.LINK)
+    assert LinkModel(profile).seed == 0
+    assert LinkModel(profile).schedule("a", "b", 9_000, 0.0) == LinkModel(profile, seed=0).schedule("a", "b", 9_000, 0.0)
+
+
+@pytest.mark.parametrize("jitter_ms", [1.0, 2.0])
+def test_without_loss_the_stream_gives_only_jitter(jitter_ms):
+    import zlib
+
+    profile = LinkProfile(name="x", rate_bit_s=8e6, latency_ms=4.0, jitter_ms=jitter_ms, sharing=Sharing.LINK)
+    rng = np.random.default_rng([3, zlib.crc32(b"a"), zlib.crc32(b"b")])
+    links = LinkModel(profile, seed=3)
+    for send_ms in (0.0, 100.0):
+        transfer = links.schedule("a", "b", 8_000, send_ms)
+        assert transfer.retransmitted_fragments == 0
+        assert transfer.delivery_ms == pytest.approx(send_ms + 8.0 + 4.0 + float(rng.uniform(-jitter_ms, jitter_ms)))
+
+
+def test_without_jitter_the_stream_gives_only_retransmissions():
+    import zlib
+
+    profile = LinkProfile(name="x", rate_bit_s=8e6, latency_ms=4.0, loss=0.4, fragment_bytes=1000, sharing=Sharing.LINK)
+    rng = np.random.default_rng([5, zlib.crc32(b"a"), zlib.crc32(b"b")])
+    links = LinkModel(profile, seed=5)
+    for send_ms in (0.0, 1000.0):
+        expected = int(rng.negative_binomial(3, 0.6))
+        transfer = links.schedule("a", "b", 3_000, send_ms)
+        assert transfer.retransmitted_fragments == expected
+        assert transfer.delivery_ms == pytest.approx(transfer.end_ms + 4.0)
+
+
+def test_an_instant_message_does_not_hold_the_channel_for_an_earlier_send():
+    links = LinkModel(LinkProfile(name="x", rate_bit_s=math.inf, sharing=Sharing.SWARM))
+    assert links.schedule("a", "b", 1_000, 10.0).start_ms == 10.0
+    assert links.schedule("c", "d", 1_000, 1.0).start_ms == 1.0
+
+
+def test_the_order_of_deliveries_is_kept_per_link_only():
+    links = LinkModel(LinkProfile(name="x", rate_bit_s=8e6, latency_ms=1.0, sharing=Sharing.LINK))
+    slow = links.schedule("a", "b", 1_000_000, 0.0)
+    fast = links.schedule("c", "d", 1_000, 0.0)
+    assert slow.delivery_ms == 1001.0 and fast.delivery_ms == 2.0

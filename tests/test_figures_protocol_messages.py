@@ -298,3 +298,25 @@ def test_field_defaults_accept_every_finite_number_and_int64():
     assert fields.as_int(np.int64(-4), "n", minimum=-5) == -4
     assert fields.as_sequence(np.array([1, 2]), "s", 2) == [1, 2]
     assert fields.as_text("x" * 3, "t", max_chars=3) == "xxx"
+
+
+def test_request_integer_fields_are_named_in_their_errors():
+    for name in ("frame_id", "follower_id", "scene_index"):
+        with pytest.raises(ValueError) as raised:
+            request(**{name: -1}, participants=())
+        assert str(raised.value) == f"{name} must be in [0, 9223372036854775807], got -1"
+
+
+def test_a_descriptor_with_a_missing_field_is_named():
+    header, data = split(encode(result(), swarm="skyseg", sender="follower-2"))
+    del header["arrays"]["labels"]["nbytes"]
+    with pytest.raises(DecodeError) as raised:
+        decode(join(header, data))
+    assert str(raised.value) == "arrays.labels: missing fields ['nbytes'], unknown fields []"
+
+
+def test_patch_requests_are_frozen():
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        request().frame_id = 3
