@@ -51,6 +51,9 @@ EQUIVALENT: dict[str, list[tuple[str, str]]] = {
         # numpy (2.x) takes any negative size in reshape as the one inferred dimension.
         ("truth = ground_truth.reshape(-1).astype(np.int64)", "truth = ground_truth.reshape(-2).astype(np.int64)"),
         ("pred = prediction.reshape(-1).astype(np.int64)", "pred = prediction.reshape(-2).astype(np.int64)"),
+        # Where the union is 0 the true positives are 0 too, and 0 / 0 is already NaN.
+        ("return np.where(union > 0, true_positive / union, np.nan)",
+         "return np.where(union >= 0, true_positive / union, np.nan)"),
     ],
     "link": [
         # The annotation of a local variable is never evaluated (PEP 526).
