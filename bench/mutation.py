@@ -60,6 +60,10 @@ EQUIVALENT: dict[str, list[tuple[str, str]]] = {
         ("base: LinkProfile | None = None", "base: LinkProfile & None = None"),
         # Without a match the next line raises whatever the unit is.
         ('unit = match.group(2).lower() if match else ""', 'unit = match.group(2).lower() if match else "XXXX"'),
+        # The tag only names a transmitter in the model's busy-until map; one model uses one
+        # sharing mode, so every key it makes has the same tag, whatever its text.
+        ('return (("link", src, dst),)', 'return (("XXlinkXX", src, dst),)'),
+        ('return (("swarm",),)', 'return (("XXswarmXX",),)'),
     ],
     "protocol": [
         # A message has at most two arrays: the second starts at the first's size either way, and

@@ -306,3 +306,11 @@ def test_the_order_of_deliveries_is_kept_per_link_only():
     slow = links.schedule("a", "b", 1_000_000, 0.0)
     fast = links.schedule("c", "d", 1_000, 0.0)
     assert slow.delivery_ms == 1001.0 and fast.delivery_ms == 2.0
+
+
+def test_transfers_are_frozen():
+    import dataclasses
+
+    transfer = LinkModel(LinkProfile(name="x", rate_bit_s=8e6)).schedule("a", "b", 10, 0.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        transfer.delivery_ms = 0.0  # type: ignore[misc]

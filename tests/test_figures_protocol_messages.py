@@ -320,3 +320,45 @@ def test_patch_requests_are_frozen():
 
     with pytest.raises(dataclasses.FrozenInstanceError):
         request().frame_id = 3
+
+
+@pytest.mark.parametrize(("make", "name", "bad", "expected"), [
+    (result, "frame_id", -1, "frame_id must be in [0, 9223372036854775807], got -1"),
+    (result, "follower_id", -1, "follower_id must be in [0, 9223372036854775807], got -1"),
+    (result, "patch", (0, -1), "patch[1] must be in [0, 9223372036854775807], got -1"),
+    (result, "labels", np.zeros((4, 6), np.int32), "labels must have dtype <i2, got <i4"),
+    (result, "probabilities", np.zeros((4, 6), np.float64), "probabilities must have dtype <f4, got <f8"),
+    (bnstats, "frame_id", -1, "frame_id must be in [0, 9223372036854775807], got -1"),
+    (bnstats, "sender_id", -1, "sender_id must be in [0, 9223372036854775807], got -1"),
+    (bnstats, "means", np.zeros(8, np.float32), "means must have dtype <f2, got <f4"),
+    (bnstats, "variances", np.zeros(8, np.float32), "variances must have dtype <f2, got <f4"),
+])
+def test_result_and_bnstats_fields_are_named_in_their_errors(make, name, bad, expected):
+    with pytest.raises((TypeError, ValueError)) as raised:
+        make(**{name: bad})
+    assert str(raised.value) == expected
+
+
+def test_fields_are_canonical_plain_types():
+    made = result(frame_id=np.int64(3), follower_id=np.uint8(1), patch=np.array([1, 0]),
+                  timings_ms={"a_wall_ms": np.float32(2.5), "b_wall_ms": 3})
+    assert (type(made.frame_id), type(made.follower_id), made.patch) == (int, int, (1, 0))
+    assert made.timings_ms == {"a_wall_ms": 2.5, "b_wall_ms": 3.0}
+    assert all(type(v) is float for v in made.timings_ms.values())
+    stats = bnstats(frame_id=np.int32(4), sender_id=np.int64(2))
+    assert (type(stats.frame_id), type(stats.sender_id)) == (int, int) and stats.sender_id == 2
+    request_ = request(frame_id=np.int16(9))
+    assert type(request_.frame_id) is int and request_.frame_id == 9
+
+
+def test_results_and_bnstats_are_frozen_and_compared_by_identity():
+    import dataclasses
+
+    from skyseg_edge import protocol
+
+    for make in (result, bnstats):
+        first, second = make(), make()
+        assert first == first and first != second
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            first.frame_id = 1
+    assert protocol.Message == PatchRequest | RefinementResult | BnStats
