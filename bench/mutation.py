@@ -1,6 +1,7 @@
 """Mutation testing of the modules that compute the reported figures (docs/testing.md).
 
-    python -m bench.mutation [MODULE ...] [--out DIR] [--tests-from DIR]
+    python -m bench.mutation [MODULE ...] [--out DIR] [--again] [--sample N [--seed S]]
+                             [--source-from DIR] [--tests-from DIR]
 
 For each module (default: all of MODULES) a copy of the working tree is made under DIR
 (default bench/results/mutation), mutmut 2 (the `mutation` extra: `pip install -e '.[mutation]'`)
@@ -8,13 +9,14 @@ plants its mutants one at a time in the copy, and the module's own test files ru
 stopping at the first failure. The score is killed / (mutants - equivalent), where timeouts
 count as killed and the equivalent mutants are those listed in EQUIVALENT (each with why, in
 docs/testing.md). Writes DIR/MODULE.json (every mutant: id, line, status, diff) and prints a
-Markdown table. Not part of CI: on 2 cores the five modules take about an hour.
+Markdown table. Not part of CI: it runs the test files once per mutant, about a thousand times.
 
-`--again` keeps the last run's mutants and results and tests the survivors again against the
-current test files (after adding tests). `--tests-from DIR` takes the test files from another tree (e.g. an older checkout) while the
-module comes from this one, or the other way round with `--source-from DIR`; both default to
-this repository. `--sample N [--seed S]` tests a seeded random sample of N mutants per module
-(for the slow runs; DIR/MODULE-sample.json).
+`--again` keeps the last run's mutants and results and tests the others again against the
+current test files (after adding tests). `--tests-from DIR` takes the test files from another
+tree (e.g. a checkout of an older commit; its missing test files are skipped) and
+`--source-from DIR` the module. `--sample N [--seed S]` tests a seeded random sample of N
+mutants per module, applied with mutmut's operators (DIR/MODULE-sample.json): for runs of slow
+test files.
 """
 
 from __future__ import annotations
