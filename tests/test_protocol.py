@@ -10,6 +10,8 @@ import pytest
 
 from skyseg_edge.protocol import (
     PAPER_BN_CHANNELS,
+    PAPER_BNSTATS_BYTES,
+    PAPER_RESULT_BYTES,
     SCHEMA_VERSION,
     BnStats,
     DecodeError,
@@ -194,6 +196,12 @@ def test_result_data_bytes_match_the_paper(capture_wh, data_bytes):
     overhead = (len(payload) - data_bytes) / data_bytes
     print(f"result {width}x{height}: header {len(payload) - data_bytes} B = {overhead:.4%} of data")
     assert overhead < 0.001
+
+
+def test_the_papers_byte_figures_are_the_messages_data_bytes():
+    """The named figures the bench and the emulation use are what a real message carries."""
+    assert PAPER_RESULT_BYTES == make_result(hw=(400, 600)).data_bytes == 1_440_000
+    assert PAPER_BNSTATS_BYTES == make_bnstats().data_bytes == 71_488
 
 
 def test_bnstats_data_bytes_match_the_paper():
