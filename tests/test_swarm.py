@@ -204,6 +204,20 @@ def test_a_follower_that_comes_back_rejoins(tmp_path, weights):
     assert any(2 in [c["follower"] for c in r["cells"]] for r in records[without[-1] + 1:])
 
 
+def summed_leader_bytes(records):
+    """The records' `leader_bytes`, summed tally by tally."""
+    total = {"sent": {"by_type": {}, "by_link": {}}, "received": {"by_type": {}, "by_link": {}}}
+    for record in records:
+        for direction, views in record["leader_bytes"].items():
+            for view, tallies in views.items():
+                for name, counts in tallies.items():
+                    into = total[direction][view].setdefault(name, {"messages": 0, "data_bytes": 0,
+                                                                    "payload_bytes": 0})
+                    for field, value in counts.items():
+                        into[field] += value
+    return total
+
+
 def test_results_past_the_deadline_are_counted_late_and_every_frame_is_still_fused(tmp_path, weights):
     leader_weights, follower_weights = weights
     completed = subprocess.run(
@@ -219,3 +233,16 @@ def test_results_past_the_deadline_are_counted_late_and_every_frame_is_still_fus
     assert all(not any(c["arrived"] for c in r["cells"]) for r in records)
     assert all(r["fused_shape"] == [800, 1200] for r in records)
     assert summary["late_results"] >= 2
+    # The records account for every byte of the leader's links, late results included.
+    assert summed_leader_bytes(records) == summary["leader_bytes"]
+    for kind, direction in (("patch_request", "sent"), ("result", "received")):
+        assert summary["leader_bytes"][direction]["by_type"][kind] == summary["bytes"][kind]
+    received = summary["bytes"]["result"]
+    assert received["messages"] >= 1 and received["data_bytes"] == received["messages"] * 1_440_000
+    # Late results count in the sum and in the divisor: one refinement's data bytes.
+    assert summary["bytes_per_follower_per_frame"]["result"] == 1_440_000
+    links = summary["leader_bytes"]["received"]["by_link"]
+    assert set(links) <= {"follower-1->leader", "follower-2->leader"}
+    assert sum(t["data_bytes"] for t in links.values()) == received["data_bytes"]
+    requests = summary["leader_bytes"]["sent"]["by_link"]
+    assert sum(t["messages"] for t in requests.values()) == summary["bytes"]["patch_request"]["messages"] == 6
