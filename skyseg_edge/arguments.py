@@ -47,8 +47,6 @@ def size_type(min_side: int = 1) -> Callable[[str], tuple[int, int]]:
 
 def add_mission_size_arguments(parser: argparse.ArgumentParser) -> None:
     """How big a mission is and where it goes: the options of `leader` and of `swarm`."""
-    parser.add_argument("--followers", type=non_negative_int, default=3,
-                        help="followers to wait for (default: %(default)s)")
     parser.add_argument("--frames", type=positive_int, default=20, help="frames to fly (default: %(default)s)")
     parser.add_argument("--out", default="runs/latest", help="output folder (default: %(default)s)")
     parser.add_argument("--wait-s", type=positive_float, default=120.0,

@@ -1,7 +1,8 @@
 """Mission options shared by `leader`, `follower`, `swarm` and the evaluator.
 
-Every process of a swarm must agree on what it flies over and how it computes (data set, split,
-weather, seed, selection grid, models, adaptation), so these options live in one dataclass with
+Every process of a swarm must agree on who flies (the swarm's name and its followers' ids
+1..`followers`), what it flies over and how it computes (data set, split, weather, seed,
+selection grid, models, adaptation), so these options live in one dataclass with
 one parser and one way back to command-line arguments (`to_args`), which the swarm launcher
 uses to start its children with exactly its own options.
 """
@@ -12,6 +13,7 @@ import argparse
 import dataclasses
 from dataclasses import dataclass
 
+from skyseg_edge.arguments import non_negative_int
 from skyseg_edge.data import PAPER_CAMERAS, WEATHERS
 from skyseg_edge.fusion import FUSION_METHODS
 from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, SELECTORS, TOKEN_SCORES
@@ -61,7 +63,13 @@ class MissionConfig:
     leader_weights: str = ""
     follower_weights: str = ""
     swarm: str = DEFAULT_SWARM
+    followers: int = 3
     scene_cache: str = ""
+
+    @property
+    def follower_ids(self) -> range:
+        """The ids of the swarm's followers: 1..followers. No node accepts another."""
+        return range(1, self.followers + 1)
 
     def to_args(self) -> list[str]:
         """Command-line arguments that parse back to this configuration."""
@@ -114,6 +122,9 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--leader-weights", default=d.leader_weights, help="leader checkpoint (default: the shipped one)")
     group.add_argument("--follower-weights", default=d.follower_weights, help="follower checkpoint (default: the shipped one)")
     group.add_argument("--swarm", default=d.swarm, help="swarm name, the root of every key (default: %(default)s)")
+    group.add_argument("--followers", type=non_negative_int, default=d.followers,
+                       help="the swarm's followers, ids 1..N: the leader waits for them, and no node accepts "
+                            "another id (default: %(default)s)")
     group.add_argument("--scene-cache", default=d.scene_cache,
                        help="folder where generated scenes are cached for all processes (default: none)")
 

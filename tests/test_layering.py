@@ -28,7 +28,7 @@ ALLOWED: dict[str, set[str]] = {
     "selection": {"data"},
     "fusion": set(),
     "emulation": {"models", "protocol", "data", "atomic"},
-    "config": {"data", "fusion", "selection"},
+    "config": {"arguments", "data", "fusion", "selection"},
     "world": {"atomic", "config", "data"},
     "pipeline": {"adapt", "config", "data", "fusion", "models", "selection"},
     "transport": {"emulation", "protocol"},

@@ -221,7 +221,7 @@ def summed_leader_bytes(records):
 def test_results_past_the_deadline_are_counted_late_and_every_frame_is_still_fused(tmp_path, weights):
     leader_weights, follower_weights = weights
     completed = subprocess.run(
-        skyseg("swarm", "--followers", "2", "--frames", "3", "--out", str(tmp_path), "--quiet", "--no-pictures",
+        skyseg("swarm", "--followers", "2", "--frames", "6", "--out", str(tmp_path), "--quiet", "--no-pictures",
                "--deadline-ms", "1", "--leader-weights", str(leader_weights),
                "--follower-weights", str(follower_weights)),
         capture_output=True, text=True, timeout=240,
@@ -229,10 +229,12 @@ def test_results_past_the_deadline_are_counted_late_and_every_frame_is_still_fus
     assert completed.returncode == 0, completed.stdout + completed.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     records = frames_written(tmp_path)
-    assert summary["frames"] == 3 and summary["frames_degraded"] == 3
+    assert summary["frames"] == 6 and summary["frames_degraded"] == 6
     assert all(not any(c["arrived"] for c in r["cells"]) for r in records)
     assert all(r["fused_shape"] == [800, 1200] for r in records)
-    assert summary["late_results"] >= 2
+    # Every follower misses the deadline of its first frame, then is silent (no cells) until its
+    # late result arrives: at least one late result, and some frames without cells.
+    assert summary["late_results"] >= 1
     # The records account for every byte of the leader's links, late results included.
     assert summed_leader_bytes(records) == summary["leader_bytes"]
     for kind, direction in (("patch_request", "sent"), ("result", "received")):
@@ -245,4 +247,6 @@ def test_results_past_the_deadline_are_counted_late_and_every_frame_is_still_fus
     assert set(links) <= {"follower-1->leader", "follower-2->leader"}
     assert sum(t["data_bytes"] for t in links.values()) == received["data_bytes"]
     requests = summary["leader_bytes"]["sent"]["by_link"]
-    assert sum(t["messages"] for t in requests.values()) == summary["bytes"]["patch_request"]["messages"] == 6
+    cells = sum(len(r["cells"]) for r in records)
+    assert sum(t["messages"] for t in requests.values()) == summary["bytes"]["patch_request"]["messages"] == cells
+    assert 2 <= cells < 12, "a follower that missed a deadline is given no cells until it answers"

@@ -191,6 +191,8 @@ class PeerStatsBank:
     """The memory bank: recent BN statistics received from each peer (thread-safe).
 
     max_age_frames: statistics of frame f are usable for frames f + 1 .. f + max_age_frames.
+    Each peer keeps its `history` latest arrivals (not its highest frame ids), so statistics of
+    a frame far ahead, real or not, leave the bank after `history` newer ones.
     """
 
     def __init__(self, max_age_frames: int = 1, history: int = 4):
@@ -205,8 +207,12 @@ class PeerStatsBank:
         with self._lock:
             entries = [e for e in self._entries.get(peer_id, []) if e.frame_id != frame_id]
             entries.append(_BankEntry(frame_id, statistics))
-            entries.sort(key=lambda e: e.frame_id)
             self._entries[peer_id] = entries[-self.history:]
+
+    def clear(self) -> None:
+        """Forget every peer's statistics (a new mission starts)."""
+        with self._lock:
+            self._entries.clear()
 
     def has(self, peer_id: int, frame_id: int) -> bool:
         with self._lock:
@@ -220,7 +226,7 @@ class PeerStatsBank:
                 candidates = [e for e in self._entries[peer_id]
                               if frame_id - self.max_age_frames <= e.frame_id < frame_id]
                 if candidates:
-                    usable.append((peer_id, candidates[-1].statistics))
+                    usable.append((peer_id, max(candidates, key=lambda e: e.frame_id).statistics))
         return usable
 
 

@@ -27,24 +27,31 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from skyseg_edge.models import load_checkpoint
+    from skyseg_edge.nodes.admission import payload_limits
     from skyseg_edge.nodes.follower import FollowerNode
-    from skyseg_edge.nodes.runtime import configure_logging, node_context, weights_path
+    from skyseg_edge.nodes.runtime import CLAIM_WAIT_S, configure_logging, node_context, node_radio, weights_path
     from skyseg_edge.pipeline import FollowerModel
     from skyseg_edge.transport import Transport, stop_on_signals
     from skyseg_edge.transport.options import zenoh_settings
     from skyseg_edge.transport.keys import node_name
 
-    if args.id < 1:
-        raise SystemExit("error: follower ids start at 1")
+    if not 1 <= args.id <= args.followers:
+        raise SystemExit(f"error: --id {args.id} is not a follower of this swarm: ids are 1..{args.followers} "
+                         f"(--followers)")
     configure_logging(args.verbose)
     name = node_name("follower", args.id)
-    context = node_context(args, name)
-    checkpoint = load_checkpoint(weights_path(context.config.follower_weights, "follower"))
-    model = FollowerModel(checkpoint, adapt=context.config.adapt)
-    with stop_on_signals() as stop, Transport(zenoh_settings(args, "follower"), swarm=context.config.swarm,
-                                              role="follower", node_id=args.id, radio=context.radio) as transport:
+    radio = node_radio(args, name)
+    with stop_on_signals() as stop, Transport(zenoh_settings(args, "follower"), swarm=args.swarm, role="follower",
+                                              node_id=args.id, radio=radio, followers=args.followers) as transport:
+        transport.claim(CLAIM_WAIT_S)  # before the models load: a duplicate id fails at once
+        context = node_context(args, radio)
+        checkpoint = load_checkpoint(weights_path(context.config.follower_weights, "follower"))
+        model = FollowerModel(checkpoint, adapt=context.config.adapt)
+        bn_channels = model.bn.layout.total_channels if model.bn is not None else None
+        transport.limit_payloads(payload_limits(context.world, bn_channels))
         node = FollowerNode(args.id, context.world, model, transport, context.clock,
-                            config=context.config, peer_wait_ms=args.peer_wait_ms, max_age_frames=args.bn_max_age)
+                            config=context.config, peer_wait_ms=args.peer_wait_ms,
+                            max_age_frames=args.bn_max_age)
         try:
             node.run(stop)
         finally:

@@ -29,18 +29,22 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.models import load_checkpoint
     from skyseg_edge.nodes.leader import LeaderNode
     from skyseg_edge.nodes.records import summarise
-    from skyseg_edge.nodes.runtime import configure_logging, node_context, weights_path
+    from skyseg_edge.nodes.admission import payload_limits
+    from skyseg_edge.nodes.runtime import CLAIM_WAIT_S, configure_logging, node_context, node_radio, weights_path
     from skyseg_edge.pipeline import LeaderModel
     from skyseg_edge.transport import Transport, stop_on_signals
     from skyseg_edge.transport.options import zenoh_settings
 
     configure_logging(args.verbose)
-    context = node_context(args, "leader")
-    checkpoint = load_checkpoint(weights_path(context.config.leader_weights, "leader"))
-    model = LeaderModel(checkpoint, adapt=context.config.adapt)
     out_dir = Path(args.out)
-    with stop_on_signals() as stop, Transport(zenoh_settings(args, "leader"), swarm=context.config.swarm,
-                                              role="leader", node_id=0, radio=context.radio) as transport:
+    radio = node_radio(args, "leader")
+    with stop_on_signals() as stop, Transport(zenoh_settings(args, "leader"), swarm=args.swarm, role="leader",
+                                              node_id=0, radio=radio, followers=args.followers) as transport:
+        transport.claim(CLAIM_WAIT_S)  # before the models load: a second leader fails at once
+        context = node_context(args, radio)
+        checkpoint = load_checkpoint(weights_path(context.config.leader_weights, "leader"))
+        model = LeaderModel(checkpoint, adapt=context.config.adapt)
+        transport.limit_payloads(payload_limits(context.world, bn_channels=None))
         node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                           frames=args.frames, followers=args.followers, deadline_ms=args.deadline_ms,
                           out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet)

@@ -39,7 +39,13 @@ from skyseg_edge.emulation.link import (
 )
 from skyseg_edge.emulation.options import EmulationSettings, add_emulation_arguments
 from skyseg_edge.emulation.shaper import RealTimeShaper
-from skyseg_edge.emulation.throttle import CpuShare, apply_cpu_share, spread_processes, thread_environment
+from skyseg_edge.emulation.throttle import (
+    CpuShare,
+    apply_cpu_share,
+    pin_to_cores,
+    spread_processes,
+    thread_environment,
+)
 
 __all__ = [
     "DEFAULT_DEVICE",
@@ -62,6 +68,7 @@ __all__ = [
     "Transfer",
     "add_emulation_arguments",
     "apply_cpu_share",
+    "pin_to_cores",
     "critical_path_ms",
     "get_device_profile",
     "model_gflops",

@@ -81,13 +81,18 @@ def thread_environment(threads: int) -> dict[str, str]:
     return {name: str(threads) for name in THREAD_ENVIRONMENT_VARIABLES}
 
 
+def pin_to_cores(cores: Sequence[int]) -> None:
+    """Pin this process's thread (and every thread it starts later) to `cores`; none: all."""
+    if cores:
+        os.sched_setaffinity(0, cores)
+
+
 def apply_cpu_share(share: CpuShare) -> None:
     """Pin this process to `share.cores` (if any) and fix torch's compute threads.
 
     torch is imported here, so that the emulation package itself doesn't need it.
     """
-    if share.cores:
-        os.sched_setaffinity(0, share.cores)
+    pin_to_cores(share.cores)
     import torch
 
     torch.set_num_threads(share.threads)

@@ -10,8 +10,11 @@ Per patch request (frame t):
    statistics of earlier frames, sends the refinement to the leader, then its own statistics to
    each other participant of frame t (results first: the result path never waits for peers).
 
-Stale requests (an older frame than one already handled) and malformed messages are counted
-and dropped; the node keeps running until SIGINT / SIGTERM.
+Every message is checked against the mission before it is used (`nodes/admission.py`);
+malformed ones are counted with their reason and dropped. No message moves a barrier that later real ones must pass: a request of any frame is served in turn, the peers'
+statistics are awaited only for the frame just before the request's, and a new leader (its
+liveliness token back after it left) starts the follower afresh. The node keeps running until
+SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -29,16 +32,18 @@ from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import Box
 from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
 from skyseg_edge.nodes import stages
+from skyseg_edge.nodes.admission import check_bnstats, check_request
 from skyseg_edge.pipeline import FollowerModel, follower_step
 from skyseg_edge.protocol import BnStats, PatchRequest, RefinementResult
-from skyseg_edge.transport import FOLLOWER, Delivery, LivelinessEvent, Transport
+from skyseg_edge.transport import FOLLOWER, LEADER, Delivery, Inbox, LivelinessEvent, Transport
 from skyseg_edge.transport.keys import node_name
 from skyseg_edge.world import World
 
 log = logging.getLogger(__name__)
 
-INBOX_CAPACITY = 256
 POLL_S = 0.05
+#: BN-statistic arrivals remembered for the device clock, oldest forgotten first.
+_BN_DELIVERIES_KEPT = 256
 
 
 class FollowerNode:
@@ -56,36 +61,53 @@ class FollowerNode:
         self.config = config
         self.peer_wait_s = peer_wait_ms / 1000.0
         self.bank = PeerStatsBank(max_age_frames)
-        self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_CAPACITY)
+        self.inbox = Inbox()
         self.pending: collections.deque[tuple[PatchRequest, Delivery]] = collections.deque()
         self.bn_delivery_ms: dict[tuple[int, int], float] = {}
-        self.last_frame = -1
         self.previous: PatchRequest | None = None
-        self.stale_requests = 0
         self.frames_done = 0
+        self._leader_left = False
         layout = model.bn.layout if model.bn is not None else None
         self._bn_check = {"bn_fingerprint": layout.fingerprint, "bn_channels": layout.total_channels} if layout else {}
 
     # -- message intake ------------------------------------------------------------------
 
+    def _admit(self, message: PatchRequest | BnStats) -> None:
+        """The mission's checks of a decoded message (DecodeError if it fails them)."""
+        if isinstance(message, PatchRequest):
+            check_request(message, self.world, self.config)
+        else:
+            check_bnstats(message, self.config, own_id=self.id)
+
+    def _on_liveliness(self, event: LivelinessEvent) -> None:
+        if event.role == FOLLOWER and event.joined:
+            self.transport.prepare_publishers([event.node_id])
+        elif event.role == LEADER and not event.joined:
+            self._leader_left = True
+        elif event.role == LEADER and self._leader_left:
+            self._leader_left = False
+            self.pending.clear()
+            self.bank.clear()
+            self.bn_delivery_ms.clear()
+            self.previous = None
+            log.warning("the leader is back: a new mission, earlier frames and statistics forgotten")
+
     def _take(self, item) -> None:
         """Sort one inbox item: BN statistics into the bank, requests into the pending queue."""
         if isinstance(item, LivelinessEvent):
-            if item.joined and item.role == FOLLOWER:
-                self.transport.prepare_publishers([item.node_id])
+            self._on_liveliness(item)
             return
-        delivery = self.transport.decode(item, num_classes=self.model.num_classes, **self._bn_check)
+        delivery = self.transport.decode(item, num_classes=self.model.num_classes, admit=self._admit,
+                                         **self._bn_check)
         if delivery is None:
             return
         message = delivery.message
         if isinstance(message, BnStats):
             self.bn_delivery_ms[(message.sender_id, message.frame_id)] = delivery.delivery_device_ms
+            while len(self.bn_delivery_ms) > _BN_DELIVERIES_KEPT:
+                del self.bn_delivery_ms[next(iter(self.bn_delivery_ms))]
             self.bank.put(message.sender_id, message.frame_id, BnStatistics.from_message(message))
         elif isinstance(message, PatchRequest):
-            if message.frame_id <= self.last_frame:
-                self.stale_requests += 1
-                log.warning("dropped a stale request for frame %d (at frame %d)", message.frame_id, self.last_frame)
-                return
             self.pending.append((message, delivery))
 
     def _drain(self, timeout_s: float) -> None:
@@ -96,9 +118,10 @@ class FollowerNode:
         except queue.Empty:
             pass
 
-    def _wait_for_peers(self, stop: threading.Event) -> None:
-        """Hold until the peers of the previous frame have shared its statistics (or time out)."""
-        if self.previous is None or self.model.bn is None:
+    def _wait_for_peers(self, request: PatchRequest, stop: threading.Event) -> None:
+        """Hold until the peers of the previous frame have shared its statistics (or time out),
+        if the previous request was of the frame just before this one: only those are used."""
+        if self.previous is None or self.model.bn is None or self.previous.frame_id != request.frame_id - 1:
             return
         frame = self.previous.frame_id
         peers = [p for p in self.previous.participants if p != self.id]
@@ -145,7 +168,6 @@ class FollowerNode:
             for peer in request.participants:
                 if peer != self.id:
                     self.transport.send_bnstats(peer, stats, sent_device_ms=self.clock.now_ms())
-        self.last_frame = request.frame_id
         self.previous = request
         self.frames_done += 1
 
@@ -161,7 +183,7 @@ class FollowerNode:
                 self._drain(POLL_S)
                 continue
             request, delivery = self.pending.popleft()
-            self._wait_for_peers(stop)
+            self._wait_for_peers(request, stop)
             if stop.is_set():
                 break
             self._serve(request, delivery)
@@ -171,7 +193,6 @@ class FollowerNode:
         return {
             "node": self.name,
             "frames": self.frames_done,
-            "stale_requests": self.stale_requests,
             "device_clock_ms": self.clock.now_ms(),
             **self.transport.counters.snapshot(),
         }

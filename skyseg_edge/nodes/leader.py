@@ -9,12 +9,17 @@ Per frame t (DESIGN section 1):
    write the frame record and picture.
 
 Every captured frame gets a fused output. Results of an older frame are counted late and
-dropped; malformed messages are counted and dropped; a follower that vanishes (liveliness) gets
-no more cells, one that comes back gets cells again.
+dropped; messages that fail the codec's or the mission's checks (`nodes/admission.py`) are
+counted with their reason and dropped. Only the swarm's followers 1..N count (the Transport
+ignores other ids). A follower that vanishes (liveliness) gets no more cells, one that comes
+back gets cells again. A follower that is alive but missed a frame's deadline is silent: it gets
+no cells, so it costs one deadline and not one per frame, until it answers (its late result
+arrives) or `SILENT_PROBE_FRAMES` frames have passed, when it is given a cell again.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import queue
@@ -28,19 +33,21 @@ from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
 from skyseg_edge.metrics import confusion_matrix, mean_iou
 from skyseg_edge.nodes import stages
+from skyseg_edge.nodes.admission import check_result
 from skyseg_edge.nodes.pictures import PictureWriter, frame_picture
 from skyseg_edge.nodes.records import FrameLog, counter_delta, counter_totals
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.pipeline import LeaderModel, SelectionConfig, assign_cells, fuse_frame, leader_step, selection_rng
 from skyseg_edge.progress import Progress
 from skyseg_edge.protocol import PatchRequest, RefinementResult
-from skyseg_edge.transport import FOLLOWER, Delivery, LivelinessEvent, Transport
+from skyseg_edge.transport import FOLLOWER, Delivery, Inbox, LivelinessEvent, Transport
 from skyseg_edge.transport.keys import node_name
 
 log = logging.getLogger(__name__)
 
-INBOX_CAPACITY = 256
 POLL_S = 0.02
+#: Frames a silent follower goes without cells before it is given one again.
+SILENT_PROBE_FRAMES = 5
 
 
 class LeaderNode:
@@ -59,8 +66,10 @@ class LeaderNode:
         self.deadline_s = deadline_ms / 1000.0
         self.out_dir = out_dir
         self.show_progress = show_progress
-        self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_CAPACITY)
+        self.inbox = Inbox()
         self.alive: set[int] = set()
+        #: Followers alive but silent: follower id -> the frame since which it gets no cells.
+        self.silent: dict[int, int] = {}
         self.log = FrameLog(out_dir)
         self.pictures = PictureWriter() if pictures and out_dir is not None else None
         self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
@@ -79,11 +88,21 @@ class LeaderNode:
         if isinstance(item, LivelinessEvent):
             if item.role == FOLLOWER:
                 (self.alive.add if item.joined else self.alive.discard)(item.node_id)
+                self.silent.pop(item.node_id, None)
                 if item.joined:
                     self.transport.prepare_publishers([item.node_id])
                 log.info("follower %d %s", item.node_id, "joined" if item.joined else "left")
             return item
         return item
+
+    def _flying(self, frame_id: int) -> list[int]:
+        """The followers given cells in frame `frame_id`: the alive ones but the silent, each
+        silent one again once `SILENT_PROBE_FRAMES` frames have passed."""
+        for follower_id, since in list(self.silent.items()):
+            if frame_id - since >= SILENT_PROBE_FRAMES:
+                del self.silent[follower_id]
+                log.info("follower %d has been silent since frame %d: giving it a cell again", follower_id, since)
+        return sorted(self.alive - set(self.silent))
 
     def write_status(self, state: str, reason: str | None = None) -> None:
         """`status.json` in the output folder, for whoever watches the mission (the swarm
@@ -104,13 +123,30 @@ class LeaderNode:
             if isinstance(item, LivelinessEvent):
                 self.write_status("waiting")
             elif item is not None:
-                self.transport.decode(item, num_classes=self.model.num_classes)  # counted, then dropped
+                self._decode_result(item, frame_id=-1)
         if len(self.alive) < self.followers_expected:
             log.warning("%d of %d followers alive after %.0f s; flying with those",
                         len(self.alive), self.followers_expected, timeout_s)
         return set(self.alive)
 
     # -- one frame -----------------------------------------------------------------------
+
+    def _decode_result(self, item, frame_id: int) -> Delivery | None:
+        """A result checked against frame `frame_id`; a silent follower that sent it answers again."""
+        delivery = self.transport.decode(item, num_classes=self.model.num_classes,
+                                         admit=functools.partial(check_result, world=self.world, frame_id=frame_id))
+        if delivery is not None and self.silent.pop(delivery.message.follower_id, None) is not None:
+            log.info("follower %d answers again", delivery.message.follower_id)
+        return delivery
+
+    def _take_between_frames(self, frame_id: int) -> int:
+        """What arrived since the last frame's wait: liveliness applied, results (late, of
+        earlier frames) counted; the number of late results."""
+        late = 0
+        while (item := self._take(0)) is not None:
+            if not isinstance(item, LivelinessEvent) and self._decode_result(item, frame_id - 1) is not None:
+                late += 1
+        return late
 
     def _collect(self, frame_id: int, assignment: dict, stop: threading.Event) -> tuple[dict[int, Delivery], int]:
         """Refinements of this frame until all arrived, their followers left, or the deadline."""
@@ -126,7 +162,7 @@ class LeaderNode:
                 if not item.joined and item.node_id in pending:
                     pending.discard(item.node_id)
                 continue
-            delivery = self.transport.decode(item, num_classes=self.model.num_classes)
+            delivery = self._decode_result(item, frame_id)
             if delivery is None:
                 continue
             result: RefinementResult = delivery.message
@@ -153,7 +189,9 @@ class LeaderNode:
 
         with self.clock.stage(stages.LEADER_CAPTURE, times, device_ms=stages.CAPTURE_DEVICE_MS):
             image = self.world.leader_image(index)
-        live = sorted(self.alive)
+        late = self._take_between_frames(frame_id)
+        alive = sorted(self.alive)
+        live = self._flying(frame_id)
         output = leader_step(self.model, image, fused_hw=setup.fused_hw, grid=setup.grid,
                              k=min(len(live), setup.grid[0] * setup.grid[1]), selection=self.selection,
                              rng=selection_rng(self.config.seed, frame_id))
@@ -179,15 +217,23 @@ class LeaderNode:
                 self.transport.send_patch_request(request, sent_device_ms=self.clock.now_ms())
 
         wait_started = time.perf_counter()
-        arrivals, late = self._collect(frame_id, assignment, stop)
+        arrivals, late_now = self._collect(frame_id, assignment, stop)
+        late += late_now
+        for follower_id in set(assignment) - set(arrivals):
+            if follower_id in self.alive:
+                self.silent[follower_id] = frame_id
+                log.warning("follower %d missed the deadline of frame %d: no cells until it answers",
+                            follower_id, frame_id)
         wait_wall_ms = (time.perf_counter() - wait_started) * 1000.0
         wait_device_ms = self.clock.receive(max((a.delivery_device_ms for a in arrivals.values()), default=0.0))
         times.add(stages.RESULT_WAIT, StageTime(wait_wall_ms, wait_device_ms))
         for follower_id, arrival in sorted(arrivals.items()):
             follower = node_name(FOLLOWER, follower_id)
-            timings = arrival.message.timings_ms
+            timings = arrival.message.timings_ms  # optional: a stage the follower did not time is left out
             for stage in stages.FOLLOWER_STAGES:
-                times.add(f"{stage}/{follower}", StageTime(timings[f"{stage}_wall_ms"], timings[f"{stage}_device_ms"]))
+                wall_ms, device_ms = timings.get(f"{stage}_wall_ms"), timings.get(f"{stage}_device_ms")
+                if wall_ms is not None and device_ms is not None:
+                    times.add(f"{stage}/{follower}", StageTime(wall_ms, device_ms))
             times.add(f"{stages.RESULT_TRANSIT}/{follower}", StageTime(arrival.wall_transit_ms, arrival.device_transit_ms))
 
         with self.clock.stage(stages.FUSION, times):
@@ -207,7 +253,8 @@ class LeaderNode:
             "frame": frame_id,
             "scene_index": index,
             "degraded": degraded,
-            "followers_alive": live,
+            "followers_alive": alive,
+            "followers_flying": live,
             "cells": [{"follower": fid, "row": c.row, "col": c.col, "score": round(c.score, 6),
                        "arrived": fid in arrivals} for fid, c in assignment.items()],
             "stages": times.to_dict(),

@@ -14,6 +14,8 @@ end a `summary.json` built from the records and the byte counters of every node:
   `by_link`; the frame records' `leader_bytes` (what each frame added) sum to it;
 - `latency_ms`: per stage and `e2e`, `p50` / `p95` on the wall clock and `device_p50` /
   `device_p95` on the device clock;
+- `malformed` ({key kind: n}) and `rejected` ({key kind: {reason: n}}): every node's rejected
+  messages, added up (reasons in `nodes/admission.py` and `transport/counters.py`);
 - `fused_shape`, and `miou` (percent, over the confusion of all frames) when there is ground truth.
 """
 
@@ -64,6 +66,16 @@ def merge_bytes(reports: Iterable[Mapping], direction: str) -> dict[str, dict[st
                 for field in total[kind]:
                     total[kind][field] += int(tally[field])
     return total
+
+
+def merge_rejections(reports: Iterable[Mapping]) -> dict[str, dict[str, int]]:
+    """Sum the `rejected` counts ({key kind: {reason: n}}) of several nodes' counter snapshots."""
+    total: dict[str, dict[str, int]] = {}
+    for report in reports:
+        for kind, reasons in report.get("rejected", {}).items():
+            for reason, count in reasons.items():
+                total.setdefault(kind, {})[reason] = total.get(kind, {}).get(reason, 0) + int(count)
+    return {kind: dict(sorted(reasons.items())) for kind, reasons in sorted(total.items())}
 
 
 def counter_totals(snapshot: Mapping) -> dict[str, dict[str, dict[str, dict[str, int]]]]:
@@ -124,6 +136,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
     for counters in follower_counters:
         for kind, count in counters.get("malformed", {}).items():
             summary["malformed"][kind] = summary["malformed"].get(kind, 0) + count
+    summary["rejected"] = merge_rejections([leader_counters, *follower_counters])
     if confusion is not None and confusion.sum() > 0:
         summary["miou"] = round(100 * mean_iou(confusion), 2)
         summary["iou_per_class"] = {

@@ -12,12 +12,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from skyseg_edge.config import MissionConfig, mission_config_from_args
-from skyseg_edge.emulation import CpuShare, DeviceClock, EmulationSettings, apply_cpu_share
+from skyseg_edge.emulation import CpuShare, DeviceClock, EmulationSettings, apply_cpu_share, pin_to_cores
 from skyseg_edge.emulation.radio import Radio
 from skyseg_edge.world import World, mission_world
 
 #: Compute threads of a node process unless --threads says otherwise.
 DEFAULT_NODE_THREADS = 1
+#: How long a starting node looks for another live process holding its role and id
+#: (`Transport.claim`) before it loads its models.
+CLAIM_WAIT_S = 0.75
 
 
 @dataclass
@@ -34,8 +37,17 @@ def configure_logging(verbose: bool) -> None:
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")
 
 
-def node_context(args: argparse.Namespace, node: str) -> NodeContext:
-    """Apply the CPU share and build the node's world, device clock and radio."""
+def node_radio(args: argparse.Namespace, node: str) -> Radio:
+    """Pin the process to its cores and build its radio: what the node's Transport needs, so it
+    can open and claim its id before the world and the models load."""
+    emulation = EmulationSettings.from_args(args)
+    pin_to_cores(emulation.cores)
+    return Radio(node, emulation.link, emulation.link_seed)
+
+
+def node_context(args: argparse.Namespace, radio: Radio) -> NodeContext:
+    """Apply the CPU share and build the node's world and device clock; `radio` is the one
+    `node_radio` gave the node's Transport."""
     emulation = EmulationSettings.from_args(args)
     apply_cpu_share(CpuShare(threads=emulation.threads or DEFAULT_NODE_THREADS, cores=emulation.cores))
     config = mission_config_from_args(args)
@@ -44,7 +56,7 @@ def node_context(args: argparse.Namespace, node: str) -> NodeContext:
         emulation=emulation,
         world=mission_world(config),
         clock=DeviceClock(emulation.device, emulation.pace),
-        radio=Radio(node, emulation.link, emulation.link_seed),
+        radio=radio,
     )
 
 

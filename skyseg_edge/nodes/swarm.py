@@ -97,7 +97,7 @@ class SwarmLauncher:
                 *plan.shared_args, *plan.follower_args,
             ], shares[follower_id])
         return self._start("leader", "leader", [
-            "--followers", str(plan.followers), "--frames", str(plan.frames), "--out", str(plan.out_dir),
+            "--frames", str(plan.frames), "--out", str(plan.out_dir),
             *self.endpoints.arguments(LEADER), "--quiet", *plan.shared_args, *plan.leader_args,
         ], shares[0])
 

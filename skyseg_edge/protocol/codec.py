@@ -59,7 +59,15 @@ ARRAY_FIELDS = frozenset({"dtype", "shape", "offset", "nbytes"})
 
 
 class DecodeError(ValueError):
-    """A payload that is not a valid message of this schema; the message says what was wrong."""
+    """A payload that is not a valid message of this schema; the message says what was wrong.
+
+    `reason` names the kind of fault in counters: `wire` (not a valid message: the codec's
+    checks) unless a check against the mission (`nodes/admission.py`) names the field.
+    """
+
+    def __init__(self, message: str, reason: str = "wire") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -1,7 +1,7 @@
 """The only place that knows Zenoh: sessions, config, endpoints, keys, liveliness, byte counters.
 
 One file per concern: `config` (ZenohSettings, environment, loopback ports), `keys` (key
-expressions), `counters` (ByteCounters), `inbox` (queue items), `liveliness` (alive nodes),
+expressions), `counters` (ByteCounters), `inbox` (queue items and the per-kind, per-sender `Inbox`), `liveliness` (alive nodes),
 `session` (Transport), `options` (the nodes' Zenoh options and the roles' default topology),
 `router` (a router session), `shutdown` (SIGINT/SIGTERM). docs/wire-format.md describes the whole.
 """
@@ -12,7 +12,7 @@ from skyseg_edge.transport.config import (
     loopback_endpoint,
 )
 from skyseg_edge.transport.counters import ByteCounters
-from skyseg_edge.transport.inbox import Delivery, LivelinessEvent, Received
+from skyseg_edge.transport.inbox import Delivery, Inbox, LivelinessEvent, Received
 from skyseg_edge.transport.keys import FOLLOWER, LEADER, LEADER_ID
 from skyseg_edge.transport.session import Transport
 from skyseg_edge.transport.shutdown import stop_on_signals
@@ -23,6 +23,7 @@ __all__ = [
     "LEADER_ID",
     "ByteCounters",
     "Delivery",
+    "Inbox",
     "LivelinessEvent",
     "Received",
     "Transport",

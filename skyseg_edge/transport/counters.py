@@ -3,8 +3,11 @@
 Counted per message type (`patch_request`, `result`, `bnstats`), per link (`sender->receiver`,
 node names such as `follower-2->leader`) and per frame id (split by message type). Data bytes are
 the arrays only; payload bytes are the whole Zenoh payload, header included (DESIGN section 3).
-Malformed payloads and samples dropped because the node's queue was full are counted per key
-kind. All methods are thread-safe; `snapshot()` is JSON-able.
+Rejected payloads are counted per key kind (`malformed`) and per key kind and reason
+(`rejected`: `wire` for a payload that is not a valid message, otherwise what the message got
+wrong about the mission, such as `scene_index` or `not_member`); samples dropped because the
+node's queue for their kind (and sender) was full are counted per key kind (`dropped`). All
+methods are thread-safe; `snapshot()` is JSON-able.
 """
 
 from __future__ import annotations
@@ -63,6 +66,7 @@ class ByteCounters:
         self._lock = threading.Lock()
         self._directions = {SENT: _Direction(), RECEIVED: _Direction()}
         self._malformed: dict[str, int] = defaultdict(int)
+        self._rejected: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         self._dropped: dict[str, int] = defaultdict(int)
 
     def record(
@@ -82,10 +86,11 @@ class ByteCounters:
                 msg_type, link_name(sender, receiver), frame_id, data_bytes, payload_bytes
             )
 
-    def record_malformed(self, key_kind: str) -> None:
-        """Count one payload that failed to decode, by key kind (`patch`, `result`, ...)."""
+    def record_malformed(self, key_kind: str, reason: str = "wire") -> None:
+        """Count one rejected payload by key kind (`patch`, `result`, ...) and reason."""
         with self._lock:
             self._malformed[key_kind] += 1
+            self._rejected[key_kind][reason] += 1
 
     def record_dropped(self, key_kind: str) -> None:
         """Count one sample dropped because the node's queue was full."""
@@ -93,7 +98,8 @@ class ByteCounters:
             self._dropped[key_kind] += 1
 
     def snapshot(self) -> dict:
-        """{"sent": {...}, "received": {...}, "malformed": {kind: n}, "dropped": {kind: n}},
+        """{"sent": {...}, "received": {...}, "malformed": {kind: n}, "rejected": {kind: {reason:
+        n}}, "dropped": {kind: n}},
         where each direction has `by_type`, `by_link` and `by_frame` (frame -> type) tallies of
         {"messages", "data_bytes", "payload_bytes"}."""
         with self._lock:
@@ -101,5 +107,6 @@ class ByteCounters:
                 SENT: self._directions[SENT].snapshot(),
                 RECEIVED: self._directions[RECEIVED].snapshot(),
                 "malformed": dict(sorted(self._malformed.items())),
+                "rejected": {kind: dict(sorted(reasons.items())) for kind, reasons in sorted(self._rejected.items())},
                 "dropped": dict(sorted(self._dropped.items())),
             }

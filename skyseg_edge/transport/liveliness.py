@@ -2,7 +2,9 @@
 
 Every node declares the token `<swarm>/alive/<role>/<id>`; Zenoh drops it when the node's
 session closes or its connection is lost (a killed process). `AliveNodes` follows the tokens of
-the other nodes and tells the registered queues about every change.
+the other nodes and tells the registered queues about every change. With the swarm's member
+ids known, a follower token of another id is counted as rejected (`alive`, `not_member`) and
+never reported: no one can join a swarm by announcing itself.
 """
 
 from __future__ import annotations
@@ -22,9 +24,10 @@ log = logging.getLogger(__name__)
 class AliveNodes:
     """The set of (role, id) holding a token, this node excluded. Thread-safe."""
 
-    def __init__(self, own: tuple[str, int], counters: ByteCounters) -> None:
+    def __init__(self, own: tuple[str, int], counters: ByteCounters, members: frozenset[int] | None = None) -> None:
         self._own = own
         self._counters = counters
+        self._members = members
         self._lock = threading.Lock()
         self._alive: set[tuple[str, int]] = set()
         self._inboxes: list[queue.Queue] = []
@@ -38,6 +41,11 @@ class AliveNodes:
             return
         node = (parsed.role, parsed.ids[0])
         if node == self._own:
+            return
+        if node[0] == keys.FOLLOWER and self._members is not None and node[1] not in self._members:
+            if present:
+                self._counters.record_malformed(keys.ALIVE, "not_member")
+                log.warning("ignored the liveliness token of %s: not a member of the swarm", keys.node_name(*node))
             return
         with self._lock:
             if (node in self._alive) == present:

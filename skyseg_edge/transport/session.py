@@ -28,7 +28,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Mapping
 
 import zenoh
 
@@ -61,6 +61,15 @@ _MESSAGE_CLASS_OF_KIND: dict[str, type[Message]] = {
 }
 #: Key kinds whose payloads are large (multi-fragment): they must never be dropped under load.
 _LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS})
+#: Largest payload accepted on a key kind unless the node sets its mission's own bound: a
+#: request is a few hundred bytes; results and BN statistics are bounded by the codec's limits.
+DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024}
+#: How long `announce(claim_s=...)` asks between two looks for another holder of this node's id.
+_CLAIM_POLL_S = 0.25
+
+
+class NodeIdTaken(RuntimeError):
+    """Another live process of the swarm already holds this node's role and id."""
 
 
 def _open_session(settings: ZenohSettings) -> zenoh.Session:
@@ -103,7 +112,10 @@ class Transport:
     `follower-<id>`). With a `radio` (the emulated link model), every message is scheduled on
     this node's radio before it goes out and stamped with the device time its transmission
     starts, and every message it decodes is delivered through the same radio (module
-    docstring). Thread-safe; close it (or use it as a context manager).
+    docstring). With `followers` = N, only followers 1..N are members: their liveliness tokens
+    count, and a result or BN-stat sample on a key of another id is rejected (`not_member`)
+    before its payload is copied, as is one larger than `max_payload_bytes[kind]`
+    (`too_large`). Thread-safe; close it (or use it as a context manager).
     """
 
     def __init__(
@@ -115,6 +127,8 @@ class Transport:
         node_id: int,
         node_name: str | None = None,
         radio: Radio | None = None,
+        followers: int | None = None,
+        max_payload_bytes: Mapping[str, int] | None = None,
     ) -> None:
         self._alive_key = keys.alive_key(swarm, role, node_id)  # validates all three
         self.swarm = swarm
@@ -123,7 +137,9 @@ class Transport:
         self.node_name = node_name or keys.node_name(role, node_id)
         self.counters = ByteCounters()
         self.radio = radio
-        self._alive = AliveNodes((role, node_id), self.counters)
+        self.members = None if followers is None else frozenset(range(1, followers + 1))
+        self.max_payload_bytes = {**DEFAULT_MAX_PAYLOAD_BYTES, **(max_payload_bytes or {})}
+        self._alive = AliveNodes((role, node_id), self.counters, self.members)
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
@@ -141,6 +157,30 @@ class Transport:
             raise
 
     # -- lifecycle -----------------------------------------------------------------------
+
+    def claim(self, wait_s: float) -> None:
+        """Look for `wait_s` seconds whether another live process holds this node's liveliness
+        token (same swarm, role and id); raise `NodeIdTaken` if one does.
+
+        A killed process's token is gone within milliseconds (its connection closes); one whose
+        host vanished stays until its Zenoh lease ends (10 s by default), so a restart on a new
+        host may need to wait that long.
+        """
+        deadline = time.monotonic() + wait_s
+        while True:
+            holders = [reply for reply in self._session.liveliness().get(self._alive_key, timeout=_CLAIM_POLL_S)
+                       if reply.ok is not None]
+            if holders:
+                raise NodeIdTaken(f"{self.node_name} of swarm {self.swarm!r} is already flying: another process "
+                                  f"holds its liveliness token {self._alive_key}; stop it or choose another id "
+                                  f"(a vanished host's token expires with its Zenoh lease, 10 s by default)")
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(_CLAIM_POLL_S)
+
+    def limit_payloads(self, max_payload_bytes: Mapping[str, int]) -> None:
+        """Refuse payloads larger than these per key kind from now on (`too_large`)."""
+        self.max_payload_bytes = {**self.max_payload_bytes, **max_payload_bytes}
 
     def announce(self) -> None:
         """Declare this node's liveliness token. Call it after subscribing, so a peer that sees
@@ -271,10 +311,12 @@ class Transport:
         bn_fingerprint: str | None = None,
         bn_channels: int | None = None,
         max_hw: tuple[int, int] = DEFAULT_MAX_HW,
+        admit: Callable[[Message], None] | None = None,
     ) -> Delivery | None:
         """The checked message of `received` (see `protocol.decode` for the checks), counted as
-        received and delivered through this node's radio; None, counted as malformed and
-        logged, if it is invalid."""
+        received and delivered through this node's radio; None, counted as malformed with its
+        reason and logged, if it is invalid or `admit(message)` raises `DecodeError` (the node's
+        checks against its mission)."""
         parsed = keys.parse_key(received.key)
         try:
             envelope = decode(
@@ -286,9 +328,11 @@ class Transport:
                 max_hw=max_hw,
             )
             _check_addressing(parsed, envelope)
+            if admit is not None:
+                admit(envelope.message)
         except DecodeError as error:
-            self.counters.record_malformed(parsed.kind)
-            log.warning("dropped a malformed %s on %s: %s", parsed.kind, received.key, error)
+            self.counters.record_malformed(parsed.kind, error.reason)
+            log.warning("dropped a malformed %s on %s (%s): %s", parsed.kind, received.key, error.reason, error)
             return None
         message = envelope.message
         self.counters.record(
@@ -316,11 +360,23 @@ class Transport:
         received_wall_ns = time.time_ns()
         key = str(sample.key_expr)
         try:
-            if keys.parse_key(key).kind != kind:
+            parsed = keys.parse_key(key)
+            if parsed.kind != kind:
                 raise ValueError(f"not a {kind} key")
         except ValueError as error:
-            self.counters.record_malformed(kind)
+            self.counters.record_malformed(kind, "key")
             log.warning("dropped a sample on unexpected key %s: %s", key, error)
+            return
+        sender = parsed.ids[-1]
+        if kind != keys.PATCH and self.members is not None and sender not in self.members:
+            self.counters.record_malformed(kind, "not_member")
+            log.warning("dropped a %s on %s: follower %d is not in the swarm", kind, key, sender)
+            return
+        size = len(sample.payload)
+        if size > self.max_payload_bytes.get(kind, size):
+            self.counters.record_malformed(kind, "too_large")
+            log.warning("dropped a %s on %s: %d bytes, at most %d expected", kind, key, size,
+                        self.max_payload_bytes[kind])
             return
         try:
             inbox.put_nowait(Received(key, sample.payload.to_bytes(), received_wall_ns))
