@@ -116,3 +116,16 @@ def test_transit_stage_takes_its_device_time_from_the_link_model():
     stage = transit_time(transfer, wall_ms=3.5)
     assert stage.device_ms == pytest.approx(482.0)
     assert not stage.overrun
+
+
+def test_realtime_pacing_makes_up_an_overrun_with_the_next_stages_slack():
+    sleep = RecordingSleep()
+    clock = DeviceClock(get_device_profile("tx2-maxn"), pace=Pace.REALTIME, sleep_s=sleep)
+    assert clock.advance(80.0, device_ms=0.0).overrun  # e.g. upsampling, inside the forward pass on the device
+    clock.advance(100.0, device_ms=300.0)
+    assert sleep.slept_s == [pytest.approx(0.120)], "300 ms on the device, 180 ms on the wall"
+    clock.advance(500.0, device_ms=200.0)
+    assert sleep.slept_s == [pytest.approx(0.120)] and clock.lag_ms == pytest.approx(300.0)
+    clock.receive(clock.now_ms() + 50.0)  # a message held until its delivery: in step again
+    clock.advance(100.0, device_ms=150.0)
+    assert sleep.slept_s[-1] == pytest.approx(0.050)

@@ -123,7 +123,7 @@ def test_a_flood_drops_no_real_message_and_memory_stays_bounded(tmp_path_factory
     assert summary["rejected"]["result"].get("too_large", 0) > 0
     for report in attacked["reports"].values():
         assert report["rejected"]["bnstats"].get("not_member", 0) > 0
-        assert report["dropped"].get("bnstats", 0) == 0
+        assert report["dropped"].get("bnstats", 0) == 0 and report["frames_without_peers"] == 0
         assert report["received"]["by_type"]["bnstats"]["messages"] == FRAMES
     assert attacked["peak_mib"] < 1024, attacked["peak_mib"]
     assert abs(summary["miou"] - clean["summary"]["miou"]) <= 0.5

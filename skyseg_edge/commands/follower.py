@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from skyseg_edge.emulation import Pace
     from skyseg_edge.models import load_checkpoint
     from skyseg_edge.nodes.admission import payload_limits
     from skyseg_edge.nodes.follower import FollowerNode
@@ -42,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     name = node_name("follower", args.id)
     radio = node_radio(args, name)
     with stop_on_signals() as stop, Transport(zenoh_settings(args, "follower"), swarm=args.swarm, role="follower",
-                                              node_id=args.id, radio=radio, followers=args.followers) as transport:
+                                              node_id=args.id, radio=radio, followers=args.followers,
+                                              realtime=args.pace is Pace.REALTIME) as transport:
         transport.claim(CLAIM_WAIT_S)  # before the models load: a duplicate id fails at once
         context = node_context(args, radio)
         checkpoint = load_checkpoint(weights_path(context.config.follower_weights, "follower"))

@@ -26,6 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from skyseg_edge.atomic import write_json_atomic
+    from skyseg_edge.emulation import Pace
     from skyseg_edge.models import load_checkpoint
     from skyseg_edge.nodes.leader import LeaderNode
     from skyseg_edge.nodes.records import summarise
@@ -39,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     out_dir = Path(args.out)
     radio = node_radio(args, "leader")
     with stop_on_signals() as stop, Transport(zenoh_settings(args, "leader"), swarm=args.swarm, role="leader",
-                                              node_id=0, radio=radio, followers=args.followers) as transport:
+                                              node_id=0, radio=radio, followers=args.followers,
+                                              realtime=args.pace is Pace.REALTIME) as transport:
         transport.claim(CLAIM_WAIT_S)  # before the models load: a second leader fails at once
         context = node_context(args, radio)
         checkpoint = load_checkpoint(weights_path(context.config.leader_weights, "leader"))

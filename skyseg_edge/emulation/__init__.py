@@ -9,9 +9,9 @@ model (`LinkModel`, `--link`), and a received message moves it to the message's 
   `calibrate` counts them and predicts the paper's figures (`python -m bench flops`,
   `python -m bench calibration`).
 - `clock`: `DeviceClock`, `StageTime`, `FrameTimes`, pacing.
-- `link`: link profiles, their parser and the per-message scheduler; `shaper` delivers messages
-  at the modelled time in wall time (`python -m bench kernel` compares the model with a
-  tbf-shaped link).
+- `link`: link profiles, their parser and the per-message scheduler (`python -m bench kernel`
+  compares the model with a tbf-shaped link); `radio` one node's side of it (the Transport
+  applies it, on the wall clock too under `--pace realtime`).
 - `frame`: a frame's device-clock critical path, and a model-only prediction of one frame.
 - `throttle`: torch threads, core pinning, spreading processes over cores.
 - `options`: the command-line options.
@@ -38,7 +38,6 @@ from skyseg_edge.emulation.link import (
     parse_link_profile,
 )
 from skyseg_edge.emulation.options import EmulationSettings, add_emulation_arguments
-from skyseg_edge.emulation.shaper import RealTimeShaper
 from skyseg_edge.emulation.throttle import (
     CpuShare,
     apply_cpu_share,
@@ -62,7 +61,6 @@ __all__ = [
     "LinkModel",
     "LinkProfile",
     "Pace",
-    "RealTimeShaper",
     "Sharing",
     "StageTime",
     "Transfer",

@@ -9,8 +9,12 @@ through what the node tells it:
 
 Every stage gives a `StageTime` {wall_ms, device_ms, overrun}: overrun means the host took longer
 than the device would have, so the host could not have kept real time there. With `Pace.REALTIME`
-a stage that the host finished early sleeps for the rest of its device time; an overrun is never
-shortened or hidden, only flagged.
+the wall clock follows the device clock: a stage that the host finished early sleeps for the rest
+of its device time, less what earlier overruns put the wall clock behind (`lag_ms`), so a stage
+the device counts inside another (the upsampling inside a forward pass, whose own device time is
+0) is made up by the next stage's slack. An overrun is never hidden: it is flagged on its stage,
+and what no later slack makes up stays as lag. A message the node waited for resets the lag: the
+transport held it until its modelled delivery, so the node is back in step with its sender.
 """
 
 from __future__ import annotations
@@ -95,6 +99,8 @@ class DeviceClock:
         self.pace = Pace(pace)
         self._now_ms = start_ms
         self._sleep_s = sleep_s
+        #: Under real-time pacing, how far the wall clock is behind this clock (ms, >= 0).
+        self.lag_ms = 0.0
 
     def now_ms(self) -> float:
         """The device time now: the time to stamp on a message sent now."""
@@ -104,8 +110,11 @@ class DeviceClock:
         if wall_ms < 0 or device_ms < 0:
             raise ValueError(f"stage times must be >= 0, got wall {wall_ms} ms, device {device_ms} ms")
         self._now_ms += device_ms
-        if self.pace is Pace.REALTIME and device_ms > wall_ms:
-            self._sleep_s((device_ms - wall_ms) / _MS_PER_S)
+        if self.pace is Pace.REALTIME:
+            self.lag_ms += wall_ms - device_ms
+            if self.lag_ms < 0:
+                self._sleep_s(-self.lag_ms / _MS_PER_S)
+                self.lag_ms = 0.0
         return StageTime(wall_ms=wall_ms, device_ms=device_ms)
 
     def compute(self, model_name: str, input_hw: tuple[int, int], wall_ms: float) -> StageTime:
@@ -120,6 +129,8 @@ class DeviceClock:
         """A message delivered at device time `delivery_ms` is in hand; return the ms waited for it."""
         waited_ms = max(0.0, delivery_ms - self._now_ms)
         self._now_ms += waited_ms
+        if waited_ms > 0:
+            self.lag_ms = 0.0
         return waited_ms
 
     @contextmanager

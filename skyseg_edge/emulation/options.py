@@ -67,7 +67,10 @@ def add_emulation_arguments(parser: argparse.ArgumentParser) -> None:
         type=Pace,
         choices=list(Pace),
         default=Pace.OFF,
-        help="realtime: every stage lasts at least its device time on the wall clock (default off)",
+        help=("realtime: every stage lasts at least its device time and every message its modelled transit "
+              "on the wall clock, so deadlines and waits meet the radio's speeds (default off). If the host "
+              "cannot keep up (overruns in the summary), run fewer processes per core (--cores), or a slower "
+              "--device profile such as tx2-maxq"),
     )
     group.add_argument("--threads", type=int, metavar="N", help="torch compute threads of this process")
     group.add_argument(

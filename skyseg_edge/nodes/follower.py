@@ -66,6 +66,8 @@ class FollowerNode:
         self.bn_delivery_ms: dict[tuple[int, int], float] = {}
         self.previous: PatchRequest | None = None
         self.frames_done = 0
+        #: Frames adapted without some peer's statistics of the frame before (peer wait expired).
+        self.frames_without_peers = 0
         self._leader_left = False
         layout = model.bn.layout if model.bn is not None else None
         self._bn_check = {"bn_fingerprint": layout.fingerprint, "bn_channels": layout.total_channels} if layout else {}
@@ -120,18 +122,21 @@ class FollowerNode:
 
     def _wait_for_peers(self, request: PatchRequest, stop: threading.Event) -> None:
         """Hold until the peers of the previous frame have shared its statistics (or time out),
-        if the previous request was of the frame just before this one: only those are used."""
+        if the previous request was of the frame just before this one: only those are used. A
+        peer whose liveliness token is gone is not waited for."""
         if self.previous is None or self.model.bn is None or self.previous.frame_id != request.frame_id - 1:
             return
         frame = self.previous.frame_id
         peers = [p for p in self.previous.participants if p != self.id]
         deadline = time.monotonic() + self.peer_wait_s
         while not stop.is_set() and time.monotonic() < deadline:
-            if all(self.bank.has(peer, frame) for peer in peers):
+            alive = self.transport.alive_followers()
+            if all(self.bank.has(peer, frame) or peer not in alive for peer in peers):
                 break
             self._drain(POLL_S)
         missing = [peer for peer in peers if not self.bank.has(peer, frame)]
         if missing:
+            self.frames_without_peers += 1
             log.warning("frame %d: no BN statistics of frame %d from followers %s; adapting without them",
                         self.previous.frame_id + 1, frame, missing)
         delivered = [self.bn_delivery_ms[(peer, frame)] for peer in peers if (peer, frame) in self.bn_delivery_ms]
@@ -193,6 +198,7 @@ class FollowerNode:
         return {
             "node": self.name,
             "frames": self.frames_done,
+            "frames_without_peers": self.frames_without_peers,
             "device_clock_ms": self.clock.now_ms(),
             **self.transport.counters.snapshot(),
         }

@@ -25,6 +25,7 @@ import logging
 import queue
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,17 @@ log = logging.getLogger(__name__)
 POLL_S = 0.02
 #: Frames a silent follower goes without cells before it is given one again.
 SILENT_PROBE_FRAMES = 5
+
+
+@dataclass
+class Collected:
+    """What one frame's wait brought: the results in time (by follower), late results, the
+    followers that answered (in time or not), and whether the wait ran to the deadline."""
+
+    arrivals: dict[int, Delivery] = field(default_factory=dict)
+    late: int = 0
+    answered: set[int] = field(default_factory=set)
+    past_deadline: bool = False
 
 
 class LeaderNode:
@@ -148,11 +160,16 @@ class LeaderNode:
                 late += 1
         return late
 
-    def _collect(self, frame_id: int, assignment: dict, stop: threading.Event) -> tuple[dict[int, Delivery], int]:
-        """Refinements of this frame until all arrived, their followers left, or the deadline."""
+    def _collect(self, frame_id: int, assignment: dict, deadline_device_ms: float,
+                 stop: threading.Event) -> Collected:
+        """Refinements of this frame until all arrived, their followers left, or the deadline.
+
+        The deadline is judged on the device clock (a result the radio delivers after
+        `deadline_device_ms` is late, however early it reached this host), and on the wall clock
+        as the safety net (`deadline_ms` after the wait began).
+        """
         pending = set(assignment)
-        arrivals: dict[int, Delivery] = {}
-        late = 0
+        collected = Collected()
         deadline = time.monotonic() + self.deadline_s
         while pending and not stop.is_set() and time.monotonic() < deadline:
             item = self._take(POLL_S)
@@ -168,16 +185,24 @@ class LeaderNode:
             result: RefinementResult = delivery.message
             cell = assignment.get(result.follower_id)
             if result.frame_id != frame_id or result.follower_id not in pending:
-                late += 1
+                collected.late += 1
                 log.info("dropped a late result of frame %d from follower %d", result.frame_id, result.follower_id)
                 continue
             if result.patch != (cell.row, cell.col):
                 log.warning("follower %d answered patch %s, asked %s; dropped",
                             result.follower_id, result.patch, (cell.row, cell.col))
                 continue
-            arrivals[result.follower_id] = delivery
             pending.discard(result.follower_id)
-        return arrivals, late
+            collected.answered.add(result.follower_id)
+            if delivery.delivery_device_ms > deadline_device_ms:
+                collected.late += 1
+                collected.past_deadline = True
+                log.info("follower %d's result of frame %d is delivered %.0f ms past the deadline (device clock)",
+                         result.follower_id, frame_id, delivery.delivery_device_ms - deadline_device_ms)
+                continue
+            collected.arrivals[result.follower_id] = delivery
+        collected.past_deadline |= bool(pending - collected.answered) and not stop.is_set()
+        return collected
 
     def run_frame(self, frame_id: int, stop: threading.Event) -> dict:
         index = self.config.first_scene + frame_id
@@ -204,6 +229,7 @@ class LeaderNode:
         assignment = assign_cells(output.cells, live)
         cells = self.world.cells(index)
         geo = self.world.scene(index).geo
+        deadline_device_ms = self.clock.now_ms() + self.deadline_s * 1000.0
         with self.clock.stage(stages.REQUEST_SEND, times):
             for follower_id, cell in assignment.items():
                 box = cells[cell.index(setup.grid)]
@@ -211,21 +237,24 @@ class LeaderNode:
                     frame_id=frame_id, follower_id=follower_id, scene_index=index, patch=(cell.row, cell.col),
                     grid=setup.grid, box=(box.x0, box.y0, box.x1, box.y1), box_gps=box.to_gps(geo),
                     capture_hw=setup.follower_hw,
-                    deadline_device_ms=self.clock.now_ms() + self.deadline_s * 1000.0,
+                    deadline_device_ms=deadline_device_ms,
                     participants=tuple(sorted(assignment)),
                 )
                 self.transport.send_patch_request(request, sent_device_ms=self.clock.now_ms())
 
         wait_started = time.perf_counter()
-        arrivals, late_now = self._collect(frame_id, assignment, stop)
-        late += late_now
-        for follower_id in set(assignment) - set(arrivals):
+        collected = self._collect(frame_id, assignment, deadline_device_ms, stop)
+        arrivals = collected.arrivals
+        late += collected.late
+        for follower_id in set(assignment) - collected.answered:
             if follower_id in self.alive:
                 self.silent[follower_id] = frame_id
                 log.warning("follower %d missed the deadline of frame %d: no cells until it answers",
                             follower_id, frame_id)
         wait_wall_ms = (time.perf_counter() - wait_started) * 1000.0
-        wait_device_ms = self.clock.receive(max((a.delivery_device_ms for a in arrivals.values()), default=0.0))
+        # On the device clock the leader waited for the last result in time, or to the deadline.
+        waited_until_ms = max((a.delivery_device_ms for a in arrivals.values()), default=0.0)
+        wait_device_ms = self.clock.receive(deadline_device_ms if collected.past_deadline else waited_until_ms)
         times.add(stages.RESULT_WAIT, StageTime(wait_wall_ms, wait_device_ms))
         for follower_id, arrival in sorted(arrivals.items()):
             follower = node_name(FOLLOWER, follower_id)
@@ -294,8 +323,10 @@ class LeaderNode:
                     if stop.is_set():
                         break
                     record = self.run_frame(frame_id, stop)
+                    overruns = sum(1 for r in self.log.records if r["overrun_stages"])
                     bar.update(1, mIoU=record["miou"], followers=len(record["followers_alive"]),
-                               degraded=sum(r["degraded"] for r in self.log.records))
+                               degraded=sum(r["degraded"] for r in self.log.records),
+                               **({"overruns": overruns} if overruns else {}))
         finally:
             if self.pictures is not None:
                 self.pictures.close()

@@ -14,6 +14,8 @@ end a `summary.json` built from the records and the byte counters of every node:
   `by_link`; the frame records' `leader_bytes` (what each frame added) sum to it;
 - `latency_ms`: per stage and `e2e`, `p50` / `p95` on the wall clock and `device_p50` /
   `device_p95` on the device clock;
+- `overruns`: frames where the host took longer than the device would have, overruns per stage,
+  and how far the wall clock fell behind the device clock (`overrun_statistics`);
 - `malformed` ({key kind: n}) and `rejected` ({key kind: {reason: n}}): every node's rejected
   messages, added up (reasons in `nodes/admission.py` and `transport/counters.py`);
 - `fused_shape`, and `miou` (percent, over the confusion of all frames) when there is ground truth.
@@ -54,6 +56,23 @@ def stage_statistics(records: list[dict]) -> dict[str, dict[str, float]]:
         w, d = percentiles(wall[stage]), percentiles(device[stage])
         statistics[stage] = {"p50": w["p50"], "p95": w["p95"], "device_p50": d["p50"], "device_p95": d["p95"]}
     return statistics
+
+
+def overrun_statistics(records: list[dict]) -> dict:
+    """How far the host fell behind the emulated devices: `frames` with any overrun, the count of
+    overruns per stage (per-follower stages pooled by their prefix), and `wall_behind_device_ms`,
+    the frames' end-to-end wall time minus their device time, summed (under `--pace realtime`,
+    how far the wall clock ends up behind the device clock; 0 when the host kept up)."""
+    per_stage: dict[str, int] = defaultdict(int)
+    for record in records:
+        for name in record["overrun_stages"]:
+            per_stage[name.split("/")[0]] += 1
+    behind_ms = sum(r["stages"]["e2e"]["wall_ms"] - r["stages"]["e2e"]["device_ms"] for r in records if "e2e" in r["stages"])
+    return {
+        "frames": sum(1 for r in records if r["overrun_stages"]),
+        "per_stage": dict(sorted(per_stage.items())),
+        "wall_behind_device_ms": round(max(0.0, behind_ms), 3),
+    }
 
 
 def merge_bytes(reports: Iterable[Mapping], direction: str) -> dict[str, dict[str, int]]:
@@ -129,6 +148,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
             "bnstats": sent["bnstats"]["data_bytes"] // participations if participations else 0,
         },
         "latency_ms": stage_statistics(records),
+        "overruns": overrun_statistics(records),
         "fused_shape": list(fused_hw),
         "late_results": sum(r["late_results"] for r in records),
         "malformed": dict(leader_counters.get("malformed", {})),

@@ -214,4 +214,10 @@ def format_summary(summary: dict) -> str:
     for stage, stats in summary["latency_ms"].items():
         lines.append(f"| {stage} | {stats['p50']:.1f} | {stats['p95']:.1f} | "
                      f"{stats['device_p50']:.1f} | {stats['device_p95']:.1f} |")
+    overruns = summary["overruns"]
+    if overruns["frames"]:
+        stages = ", ".join(f"{stage} {count}" for stage, count in overruns["per_stage"].items())
+        lines += ["", f"the host overran its device time in {overruns['frames']} of {summary['frames']} frames "
+                      f"({stages}); the wall clock fell {overruns['wall_behind_device_ms']:.0f} ms behind the device "
+                      f"clock. To keep real time: fewer processes per core (--cores), or a slower --device profile."]
     return "\n".join(lines)

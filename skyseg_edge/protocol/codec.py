@@ -92,7 +92,7 @@ def _body_fields(cls: type[Message]) -> list[str]:
 
 
 def _packed_header(message: Message, arrays: list[np.ndarray], *, swarm: str, sender: str,
-                   sent_device_ms: float) -> bytes:
+                   sent_device_ms: float, sent_wall_ns: int) -> bytes:
     descriptors = {}
     offset = 0
     for name, array in zip(message.ARRAYS, arrays):
@@ -109,7 +109,7 @@ def _packed_header(message: Message, arrays: list[np.ndarray], *, swarm: str, se
         "swarm": as_text(swarm, "swarm", max_chars=MAX_NAME_CHARS),
         "sender": as_text(sender, "sender", max_chars=MAX_NAME_CHARS),
         "frame_id": message.frame_id,
-        "sent_wall_ns": time.time_ns(),
+        "sent_wall_ns": sent_wall_ns,
         "sent_device_ms": as_float(sent_device_ms, "sent_device_ms", minimum=0.0),
         "body": {name: getattr(message, name) for name in _body_fields(type(message))},
         "arrays": descriptors,
@@ -120,11 +120,13 @@ def _packed_header(message: Message, arrays: list[np.ndarray], *, swarm: str, se
     return packed + bytes(-len(packed) % DATA_ALIGN_BYTES)
 
 
-def encode(message: Message, *, swarm: str, sender: str, sent_device_ms: float = 0.0) -> bytes:
-    """One payload for `message`, sent by `sender` in `swarm`, stamped with the wall clock now
-    and `sent_device_ms` on the emulated device clock."""
+def encode(message: Message, *, swarm: str, sender: str, sent_device_ms: float = 0.0,
+           sent_wall_ns: int | None = None) -> bytes:
+    """One payload for `message`, sent by `sender` in `swarm`, stamped with `sent_wall_ns` on the
+    wall clock (default: now) and `sent_device_ms` on the emulated device clock."""
     arrays = [np.ascontiguousarray(getattr(message, name)) for name in message.ARRAYS]
-    header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=sent_device_ms)
+    header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=sent_device_ms,
+                            sent_wall_ns=time.time_ns() if sent_wall_ns is None else sent_wall_ns)
     return b"".join([header, *(array.data for array in arrays)])
 
 
@@ -132,7 +134,7 @@ def encoded_size(message: Message, *, swarm: str, sender: str) -> int:
     """The payload bytes `encode` will produce, without building the payload. The size does not
     depend on the timestamps (msgpack writes both as fixed-width 9-byte numbers)."""
     arrays = [np.ascontiguousarray(getattr(message, name)) for name in message.ARRAYS]
-    header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=0.0)
+    header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=0.0, sent_wall_ns=time.time_ns())
     return len(header) + sum(array.nbytes for array in arrays)
 
 

@@ -41,8 +41,10 @@ class Received(NamedTuple):
 class Delivery:
     """A checked message in the node's hands: what `Transport.decode` returns.
 
-    received_wall_ns: when the sample reached this process (wall clock); delivery_device_ms: when
-    the emulated radio delivers it to this node (device clock; its send stamp without a radio).
+    received_wall_ns: when the message was in this node's hands on the wall clock (when the
+    sample reached this process; in real time, when the radio delivers it, see
+    `transport/session.py`); delivery_device_ms: when the emulated radio delivers it to this
+    node (device clock; its send stamp without a radio).
     """
 
     envelope: Envelope
@@ -55,7 +57,7 @@ class Delivery:
 
     @property
     def wall_transit_ms(self) -> float:
-        """Sender's stamp to this process, on the wall clock (hosts' clocks agree on one machine)."""
+        """Sender's stamp to this node's hands, on the wall clock (hosts' clocks agree on one machine)."""
         return max(0.0, (self.received_wall_ns - self.envelope.sent_wall_ns) / 1e6)
 
     @property

@@ -19,6 +19,13 @@ The emulated radio (`radio=`) is applied here on both sides, so the nodes never 
 outgoing message is scheduled on this node's radio in `_send` and stamped with the device time
 its transmission starts; every message `decode` accepts is scheduled on the receiving side in the
 order the node takes it, and comes back as a `Delivery` with its device-clock delivery time.
+
+In real time (`realtime=True`, the nodes' `--pace realtime`) the radio exists on the wall clock
+too: the wall stamp of an outgoing message is when its transmission starts (now plus its wait for
+this node's radio), and `decode` holds each message until that stamp plus its modelled transit
+(at most `MAX_HOLD_MS` past its arrival), so a node has it in hand when the radio would have
+delivered it. (On links the kernel shapes, netns or containers, the nodes fly `--link ideal`: a
+modelled transit of zero, nothing held twice.)
 """
 
 from __future__ import annotations
@@ -64,8 +71,11 @@ _LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS})
 #: Largest payload accepted on a key kind unless the node sets its mission's own bound: a
 #: request is a few hundred bytes; results and BN statistics are bounded by the codec's limits.
 DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024}
-#: How long `announce(claim_s=...)` asks between two looks for another holder of this node's id.
+#: How long `claim` asks between two looks for another holder of this node's id.
 _CLAIM_POLL_S = 0.25
+#: In real time, the longest a message is held past its arrival (its transit and its sender's
+#: queueing are far shorter on every profile): a wrong wall stamp can stall a node no longer.
+MAX_HOLD_MS = 10_000.0
 
 
 class NodeIdTaken(RuntimeError):
@@ -112,7 +122,7 @@ class Transport:
     `follower-<id>`). With a `radio` (the emulated link model), every message is scheduled on
     this node's radio before it goes out and stamped with the device time its transmission
     starts, and every message it decodes is delivered through the same radio (module
-    docstring). With `followers` = N, only followers 1..N are members: their liveliness tokens
+    docstring), on the wall clock too with `realtime`. With `followers` = N, only followers 1..N are members: their liveliness tokens
     count, and a result or BN-stat sample on a key of another id is rejected (`not_member`)
     before its payload is copied, as is one larger than `max_payload_bytes[kind]`
     (`too_large`). Thread-safe; close it (or use it as a context manager).
@@ -129,6 +139,7 @@ class Transport:
         radio: Radio | None = None,
         followers: int | None = None,
         max_payload_bytes: Mapping[str, int] | None = None,
+        realtime: bool = False,
     ) -> None:
         self._alive_key = keys.alive_key(swarm, role, node_id)  # validates all three
         self.swarm = swarm
@@ -137,6 +148,7 @@ class Transport:
         self.node_name = node_name or keys.node_name(role, node_id)
         self.counters = ByteCounters()
         self.radio = radio
+        self.realtime = realtime
         self.members = None if followers is None else frozenset(range(1, followers + 1))
         self.max_payload_bytes = {**DEFAULT_MAX_PAYLOAD_BYTES, **(max_payload_bytes or {})}
         self._alive = AliveNodes((role, node_id), self.counters, self.members)
@@ -251,10 +263,15 @@ class Transport:
         return True
 
     def _send(self, key: str, message: Message, *, receiver: str, sent_device_ms: float) -> int:
+        sent_wall_ns = time.time_ns()
         if self.radio is not None:
             size = encoded_size(message, swarm=self.swarm, sender=self.node_name)
-            sent_device_ms = self.radio.send(receiver, size, sent_device_ms)
-        payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms)
+            start_ms = self.radio.send(receiver, size, sent_device_ms)
+            if self.realtime:  # its transmission starts once this node's radio is free
+                sent_wall_ns += round((start_ms - sent_device_ms) * 1e6)
+            sent_device_ms = start_ms
+        payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms,
+                         sent_wall_ns=sent_wall_ns)
         self._put(key, payload)
         self.counters.record(
             SENT,
@@ -345,9 +362,23 @@ class Transport:
             payload_bytes=envelope.payload_bytes,
         )
         delivery_ms = envelope.sent_device_ms
+        in_hand_ns = received.received_wall_ns
         if self.radio is not None:
             delivery_ms = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms).delivery_ms
-        return Delivery(envelope, received.received_wall_ns, delivery_ms)
+            if self.realtime:
+                in_hand_ns = self._hold(envelope, delivery_ms, received.received_wall_ns)
+        return Delivery(envelope, in_hand_ns, delivery_ms)
+
+    @staticmethod
+    def _hold(envelope: Envelope, delivery_ms: float, received_wall_ns: int) -> int:
+        """Sleep until the radio delivers the message on the wall clock (module docstring);
+        the wall time it is in hand."""
+        transit_ns = round((delivery_ms - envelope.sent_device_ms) * 1e6)
+        due_ns = min(envelope.sent_wall_ns + transit_ns, received_wall_ns + round(MAX_HOLD_MS * 1e6))
+        wait_ns = due_ns - time.time_ns()
+        if wait_ns > 0:
+            time.sleep(wait_ns / 1e9)
+        return max(received_wall_ns, due_ns)
 
     def _subscribe(self, key_expr: str, kind: str, inbox: queue.Queue) -> None:
         callback = functools.partial(self._on_sample, kind, inbox)
