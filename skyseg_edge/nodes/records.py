@@ -20,6 +20,7 @@ end a `summary.json` built from the records and the byte counters of every node:
 from __future__ import annotations
 
 import json
+import os
 from collections import defaultdict
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -29,6 +30,8 @@ import numpy as np
 from skyseg_edge.metrics import iou_per_class, mean_iou
 
 MESSAGE_TYPES = ("patch_request", "result", "bnstats")
+#: The frame records' file in a mission's output folder.
+FRAME_LOG = "frames.jsonl"
 
 
 def percentiles(values: Iterable[float]) -> dict[str, float]:
@@ -136,22 +139,65 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
 
 
 class FrameLog:
-    """Appends frame records to `frames.jsonl` (if `out_dir`) and keeps them for the summary."""
+    """Appends frame records to `frames.jsonl` (if `out_dir`) and keeps them for the summary.
+
+    The file is an append-only log that others read while it grows: each record is one line,
+    written with a single `os.write` of the whole line (JSON, then a newline) on a file opened
+    with O_APPEND, so a reader never sees half of a line in the middle of the file. Only a crash
+    in the middle of a write can leave an unfinished last line (one without its newline);
+    `read_frame_records` skips it and `trim_frame_log` removes it.
+    """
 
     def __init__(self, out_dir: Path | None):
         self.records: list[dict] = []
-        self._file = None
+        self._fd: int | None = None
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
-            self._file = open(out_dir / "frames.jsonl", "w", encoding="utf-8")
+            self._fd = os.open(out_dir / FRAME_LOG, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o644)
 
     def add(self, record: dict) -> None:
         self.records.append(record)
-        if self._file is not None:
-            self._file.write(json.dumps(record) + "\n")
-            self._file.flush()
+        if self._fd is not None:
+            line = memoryview((json.dumps(record) + "\n").encode("utf-8"))
+            while line:  # a regular file takes the whole line at once; loop in case it does not
+                line = line[os.write(self._fd, line):]
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def read_frame_records(path: Path) -> list[dict]:
+    """The records of a `frames.jsonl` that may still be growing (none if it does not exist).
+
+    Every whole line (one that ends with a newline) is a record; an unfinished last line is a
+    record being written and is skipped. A whole line that is not JSON raises ValueError: the
+    log is append-only with whole lines, so that is a damaged file, not a write in progress.
+    """
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    whole, _, _unfinished = data.rpartition(b"\n")
+    records = []
+    for number, line in enumerate(whole.split(b"\n") if whole else [], start=1):
+        try:
+            records.append(json.loads(line))
+        except ValueError:
+            raise ValueError(f"{path}: line {number} is not a JSON record") from None
+    return records
+
+
+def trim_frame_log(path: Path) -> bool:
+    """Cut an unfinished last line (a writer that died mid-write) off `frames.jsonl`, so that
+    the file holds whole lines only; whether there was one. Call it once no process writes."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return False
+    if not data or data.endswith(b"\n"):
+        return False
+    with open(path, "r+b") as file:
+        file.truncate(data.rfind(b"\n") + 1)
+    return True
