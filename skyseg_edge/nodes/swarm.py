@@ -5,7 +5,14 @@ fork of a process that has one), gives each its share of the cores, points the f
 leader's loopback endpoint, and watches the mission through the leader's `status.json` and
 `frames.jsonl`. When the leader is done it stops the followers (SIGTERM: they close their
 sessions and write their reports), merges every node's counters into `summary.json`, and prints
-the summary. Ctrl-C stops every child; none is left behind.
+the summary.
+
+No child outlives the launcher: SIGINT, SIGTERM and SIGHUP stop every child (SIGTERM, then
+SIGKILL after `STOP_GRACE_S`; `nodes/interrupts.py`), and every child watches the launcher's
+lifeline (`nodes/lifeline.py`), so even a SIGKILL of the launcher ends them. A child that dies
+before the mission flies (a checkpoint it cannot load, a port in use) stops the swarm at once
+with that child's error line. Whatever ends the mission, `status.json` ends as `done` or
+`failed` with the reason: the launcher writes `failed` if the leader could not.
 """
 
 from __future__ import annotations
@@ -15,21 +22,32 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
-from skyseg_edge.nodes.records import summarise
+from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
+from skyseg_edge.nodes.lifeline import Lifeline
+from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log
 from skyseg_edge.progress import Progress
 from skyseg_edge.transport import FOLLOWER, LEADER
 from skyseg_edge.transport.options import LocalSwarmEndpoints
 
-#: How long a child gets to close its session after SIGTERM before it is killed.
-STOP_GRACE_S = 10.0
+#: Seconds a child gets after SIGTERM, when the swarm is stopped (a signal, a failed child),
+#: before it is killed: the launcher and every node are gone within about 2 s of the signal.
+STOP_GRACE_S = 1.5
+#: Seconds the followers get after SIGTERM once the leader is done, to finish the step they are
+#: in and write their reports; a stop signal to the launcher cuts it to `STOP_GRACE_S`.
+FINISH_GRACE_S = 10.0
+#: Seconds between two looks at the mission's files and the children.
 POLL_S = 0.2
+#: The leader's states that mean it is past waiting for its followers.
+FLYING_STATES = ("flying", "done", "failed")
 
 
 @dataclass
@@ -38,6 +56,39 @@ class Child:
     process: subprocess.Popen
     log_path: Path
     log_file: object = field(repr=False)
+
+
+class ChildFailed(Exception):
+    """A child died before the mission flew; the message is its error line."""
+
+    def __init__(self, child: Child):
+        self.child = child
+        super().__init__(f"{child.name} {exit_description(child.process.returncode)} before the mission flew"
+                         + (f": {error_line(child)}" if child.process.returncode > 0 else ""))
+
+
+def exit_description(returncode: int | None) -> str:
+    """'exited with code 1', 'was killed by SIGKILL', 'is running'."""
+    if returncode is None:
+        return "is running"
+    if returncode < 0:
+        try:
+            return f"was killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"was killed by signal {-returncode}"
+    return f"exited with code {returncode}"
+
+
+def error_line(child: Child) -> str:
+    """The child's own one-line error from its log (`error: ...`), else its last line."""
+    try:
+        lines = [line.strip() for line in child.log_path.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        lines = []
+    errors = [line for line in lines if line.startswith("error:")]
+    if errors:
+        return errors[-1].removeprefix("error:").strip()
+    return lines[-1] if lines else f"nothing in its log ({child.log_path})"
 
 
 @dataclass
@@ -70,16 +121,18 @@ class SwarmLauncher:
         self.plan = plan
         self.children: list[Child] = []
         self.endpoints = LocalSwarmEndpoints()
+        self.lifeline = Lifeline()
 
     def _start(self, name: str, role: str, args: list[str], share: CpuShare) -> Child:
         logs = self.plan.out_dir / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         log_path = logs / f"{name}.log"
         log_file = open(log_path, "w", encoding="utf-8")
-        env = {**os.environ, **thread_environment(self.plan.threads or share.threads), "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, **thread_environment(self.plan.threads or share.threads), "PYTHONUNBUFFERED": "1",
+               **self.lifeline.environment()}
         process = subprocess.Popen(_node_command(role, args + _share_args(share, self.plan.threads)),
                                    stdout=log_file, stderr=subprocess.STDOUT, env=env,
-                                   start_new_session=True)
+                                   start_new_session=True, pass_fds=self.lifeline.pass_fds)
         child = Child(name, process, log_path, log_file)
         self.children.append(child)
         return child
@@ -108,22 +161,16 @@ class SwarmLauncher:
             return {}
 
     def _frames_done(self) -> list[dict]:
-        path = self.plan.out_dir / "frames.jsonl"
-        if not path.exists():
-            return []
-        records = []
-        for line in path.read_text().splitlines():
-            try:
-                records.append(json.loads(line))
-            except ValueError:
-                break  # a line being written
-        return records
+        return read_frame_records(self.plan.out_dir / FRAME_LOG)
 
     def watch(self, leader: Child, show_progress: bool) -> int:
-        """Follow the mission until the leader exits; its exit code."""
+        """Follow the mission until the leader exits; its exit code. Raises ChildFailed if a
+        follower dies before the leader flies (the leader would wait --wait-s for it)."""
+        flying = False
         with Progress(self.plan.frames, "swarm", enabled=show_progress) as bar:
             while leader.process.poll() is None:
                 status = self._status()
+                flying = flying or status.get("state") in FLYING_STATES
                 records = self._frames_done()
                 if len(records) > bar.count:
                     last = records[-1]
@@ -131,29 +178,47 @@ class SwarmLauncher:
                                mIoU=last["miou"], degraded=sum(r["degraded"] for r in records))
                 elif status.get("state") == "waiting":
                     bar.set(alive=f"{len(status['alive'])}/{status['expected']}")
-                dead = [c.name for c in self.children[:-1] if c.process.poll() is not None]
+                dead = [c for c in self.children[:-1] if c.process.poll() is not None]
+                if dead and not flying:
+                    raise ChildFailed(dead[0])
                 if dead:
-                    bar.set(lost=",".join(dead))
+                    bar.set(lost=",".join(c.name for c in dead))
                 time.sleep(POLL_S)
             records = self._frames_done()
             if len(records) > bar.count:
                 bar.update(len(records) - bar.count)
         return leader.process.returncode
 
-    def stop(self) -> None:
-        """SIGTERM every child still running, wait, then SIGKILL the ones that did not stop."""
+    def stop(self, grace_s: float = STOP_GRACE_S, hurry: threading.Event | None = None) -> None:
+        """SIGTERM every child still running, give them `grace_s` seconds (`STOP_GRACE_S` from the
+        moment `hurry` is set, if sooner), then SIGKILL the ones that did not stop."""
         for child in self.children:
             if child.process.poll() is None:
                 child.process.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + STOP_GRACE_S
+        deadline = time.monotonic() + grace_s
+        hurried = False
+        while any(child.process.poll() is None for child in self.children) and time.monotonic() < deadline:
+            if hurry is not None and hurry.is_set() and not hurried:
+                hurried = True
+                deadline = min(deadline, time.monotonic() + STOP_GRACE_S)
+            time.sleep(0.05)
         for child in self.children:
-            remaining = max(0.1, deadline - time.monotonic())
-            try:
-                child.process.wait(timeout=remaining)
-            except subprocess.TimeoutExpired:
-                os.killpg(child.process.pid, signal.SIGKILL)
-                child.process.wait()
+            if child.process.poll() is None:
+                try:
+                    os.killpg(child.process.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            child.process.wait()
             child.log_file.close()
+        self.lifeline.close()
+
+    def settle_status(self, reason: str) -> None:
+        """Once no child runs: `status.json` says `failed` with `reason` unless the leader
+        already wrote `done` or `failed`."""
+        status = self._status()
+        if status.get("state") in ("done", "failed"):
+            return
+        write_json_atomic(self.plan.out_dir / "status.json", {**status, "state": "failed", "reason": reason})
 
     def summary(self) -> dict:
         """summary.json from the leader's records and report and every follower's report."""
@@ -171,28 +236,63 @@ class SwarmLauncher:
             extra={"config": leader_report["config"],
                    "follower_reports": [r["node"] for r in follower_reports]},
         )
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        write_json_atomic(out / "summary.json", summary, indent=2)
         return summary
 
 
-def run_swarm(plan: SwarmPlan, *, show_progress: bool = True) -> tuple[int, dict | None]:
-    """Fly one mission with a local swarm; (exit code, summary or None)."""
+@dataclass
+class MissionOutcome:
+    """How a swarm mission ended: the exit code (0, 1, or 128 + the signal that stopped it),
+    the summary if it completed, else why not."""
+
+    code: int
+    summary: dict | None = None
+    reason: str | None = None
+
+
+def run_swarm(plan: SwarmPlan, *, show_progress: bool = True, signals: StopSignals | None = None) -> MissionOutcome:
+    """Fly one mission with a local swarm. `signals`: the launcher's stop signals, if the caller
+    installed them already (else they are installed for the mission)."""
+    if signals is None:
+        with StopSignals() as signals:
+            return run_swarm(plan, show_progress=show_progress, signals=signals)
     plan.out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in ("frames.jsonl", "status.json", "summary.json", "leader.json"):
+    for stale in (FRAME_LOG, "status.json", "summary.json", "leader.json"):
         (plan.out_dir / stale).unlink(missing_ok=True)
     launcher = SwarmLauncher(plan)
-    interrupted = False
+    grace_s, reason = STOP_GRACE_S, "the launcher failed"
     try:
-        leader = launcher.start()
-        code = launcher.watch(leader, show_progress)
-    except KeyboardInterrupt:
-        interrupted = True
-        code = 130
+        try:
+            leader = launcher.start()
+            code = launcher.watch(leader, show_progress)
+            signals.stopping()
+            if code == 0:
+                grace_s, reason = FINISH_GRACE_S, "the leader exited without saying why"
+            else:
+                reason = f"the leader {exit_description(code)}" + (f": {error_line(leader)}" if code > 0 else "")
+                code = 1
+        except Interrupted as interrupt:
+            code, reason = 128 + interrupt.signum, f"the swarm was stopped by {interrupt.name}"
+        except ChildFailed as failed:
+            code, reason = 1, str(failed)
+        except Exception as error:
+            reason = f"the launcher failed: {type(error).__name__}: {error}"
+            raise
+        finally:
+            signals.stopping()
+            launcher.stop(grace_s, signals.hurry)
+            trim_frame_log(plan.out_dir / FRAME_LOG)
     finally:
-        launcher.stop()
-    if interrupted or code != 0 or not (plan.out_dir / "leader.json").exists():
-        return code or 1, None
-    return 0, launcher.summary()
+        launcher.settle_status(reason)
+    if code != 0:
+        return MissionOutcome(code, reason=reason)
+    if signals.received is not None:  # a signal while the followers finished: no summary
+        return MissionOutcome(128 + signals.received, reason=f"the swarm was stopped by "
+                                                            f"{signal.Signals(signals.received).name}")
+    status = launcher._status()
+    if status.get("state") != "done" or not (plan.out_dir / "leader.json").exists():
+        return MissionOutcome(1, reason=status.get("reason", "the leader wrote no leader.json"))
+    return MissionOutcome(0, summary=launcher.summary())
 
 
 def format_summary(summary: dict) -> str:

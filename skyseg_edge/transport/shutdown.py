@@ -27,9 +27,12 @@ SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 @contextlib.contextmanager
-def stop_on_signals(signals: Sequence[signal.Signals] = SHUTDOWN_SIGNALS) -> Iterator[threading.Event]:
-    """An event set by the first of `signals`; the previous handlers come back on exit."""
-    stop = threading.Event()
+def stop_on_signals(signals: Sequence[signal.Signals] = SHUTDOWN_SIGNALS, *,
+                    stop: threading.Event | None = None) -> Iterator[threading.Event]:
+    """An event set by the first of `signals` (`stop`, or a new one); the previous handlers come
+    back on exit. The handlers are installed explicitly, so a signal the process inherited as
+    ignored (SIGINT in a background job of a non-interactive shell) stops it all the same."""
+    stop = stop if stop is not None else threading.Event()
     received: list[int] = []
 
     def handle(signum: int, _frame: object) -> None:
