@@ -1,10 +1,31 @@
-"""argparse types and option groups shared by the commands. Torch-free, so that `--help` stays fast."""
+"""argparse types, option groups and the two failure types shared by the commands. Torch-free,
+so that `--help` stays fast.
+
+How a command fails (`cli.main` maps both to one `error:` line; a traceback only with `-v`):
+
+- `UsageError`: a bad option value found after parsing (a folder that cannot be written, a
+  file that does not exist): exit code 2, like argparse's own errors, before anything loads;
+- `CommandError`: an expected failure at run time (a port in use, a checkpoint that cannot be
+  read, a configuration Zenoh refuses): exit code 1.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
 from typing import Callable
+
+
+class UsageError(Exception):
+    """A bad value of `option`: `message` says what is wrong and what is allowed (exit code 2)."""
+
+    def __init__(self, option: str, message: str):
+        super().__init__(f"argument {option}: {message}")
+        self.option = option
+
+
+class CommandError(Exception):
+    """An expected failure at run time, said in one line (exit code 1)."""
 
 
 def _checked_number(convert: Callable[[str], float], accepts: Callable[[float], bool],

@@ -4,14 +4,30 @@ Each subcommand lives in its own module under `skyseg_edge.commands` and exposes
 line), `add_arguments(parser)` and `run(args) -> int`. Heavy imports (torch, zenoh) happen inside
 `run`, so `skyseg-edge --help` stays fast. `args._parser` is this whole parser, for a command
 that checks other command lines (`deploy netns up` checks every service's).
+
+How a command ends, in one place (`main`):
+
+| exit code | when | stderr |
+| --- | --- | --- |
+| 0 | it did its work | |
+| 1 | a failure at run time (`CommandError`, or anything unexpected) | one `error:` line |
+| 2 | a bad option value (argparse, or `UsageError` after parsing) | one `PROG: error: argument ...` line |
+| 128 + N | stopped by signal N (130: Ctrl-C) | |
+
+An unexpected exception is one line `error: <type>: <message> (run with -v for the traceback)`;
+with `skyseg-edge -v COMMAND` (or a command's own `-v` / `--verbose`) every failure propagates
+and Python prints the traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
+import sys
 
 from skyseg_edge import __version__
+from skyseg_edge.arguments import CommandError, UsageError
 
 #: Subcommands in the order `--help` lists them; each is `skyseg_edge.commands.<module>`.
 COMMANDS: dict[str, str] = {
@@ -27,8 +43,22 @@ COMMANDS: dict[str, str] = {
 }
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """argparse that answers a bad command line with one line, `PROG: error: MESSAGE`, and exit
+    code 2 (no usage block: `PROG --help` shows it)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def one_line(text: str) -> str:
+    """`text` on one line: its lines joined, blank ones and indentation dropped (messages of
+    libraries can span many)."""
+    return " ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="skyseg-edge",
         description=(
             "SkySeg collaborative UAV semantic segmentation as a distributed edge runtime: "
@@ -36,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("-v", "--verbose", dest="_traceback", action="store_true",
+                        help="print the traceback of a failure (the node commands also take -v after the command)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(f"skyseg_edge.commands.{module_name}")
@@ -47,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         module.add_arguments(sub)
-        sub.set_defaults(_run=module.run)
+        sub.set_defaults(_run=module.run, _command_parser=sub)
     parser.set_defaults(_parser=parser)
     return parser
 
@@ -58,7 +90,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    verbose = args._traceback or bool(getattr(args, "verbose", False))
     try:
         return int(args._run(args) or 0)
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as interrupt:  # Ctrl-C, or the swarm launcher's Interrupted
+        return 128 + getattr(interrupt, "signum", signal.SIGINT)
+    except UsageError as error:
+        if verbose:
+            raise
+        args._command_parser.error(one_line(str(error)))
+    except CommandError as error:
+        if verbose:
+            raise
+        print(f"error: {one_line(str(error))}", file=sys.stderr)
+        return 1
+    except Exception as error:
+        if verbose:
+            raise
+        print(f"error: {type(error).__name__}: {one_line(str(error))} (run with -v for the traceback)",
+              file=sys.stderr)
+        return 1

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import argparse
 
+from skyseg_edge.arguments import positive_int
 from skyseg_edge.nodes.options import add_node_arguments
 
 HELP = "run a follower UAV process"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--id", type=int, required=True, help="this follower's id (1, 2, ...)")
+    parser.add_argument("--id", type=positive_int, required=True, help="this follower's id (1, 2, ...)")
     parser.add_argument("--report", help="write this follower's counters here (JSON) when it stops")
     parser.add_argument("--bn-max-age", type=int, default=1,
                         help="peer BN statistics older than this many frames are dropped (default: %(default)s)")
@@ -24,25 +25,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import threading
     from pathlib import Path
 
-    from skyseg_edge.models import load_checkpoint
+    from skyseg_edge.nodes.lifeline import watch_lifeline
+    from skyseg_edge.nodes.options import check_node_arguments
+
+    check_node_arguments(args, "follower")
+    stop = threading.Event()
+    watch_lifeline(stop)
+
     from skyseg_edge.nodes.follower import FollowerNode
-    from skyseg_edge.nodes.runtime import configure_logging, node_context, weights_path
+    from skyseg_edge.nodes.runtime import configure_logging, load_weights, node_context, open_transport
     from skyseg_edge.pipeline import FollowerModel
-    from skyseg_edge.transport import Transport, stop_on_signals
-    from skyseg_edge.transport.options import zenoh_settings
+    from skyseg_edge.transport import stop_on_signals
     from skyseg_edge.transport.keys import node_name
 
-    if args.id < 1:
-        raise SystemExit("error: follower ids start at 1")
     configure_logging(args.verbose)
     name = node_name("follower", args.id)
     context = node_context(args, name)
-    checkpoint = load_checkpoint(weights_path(context.config.follower_weights, "follower"))
-    model = FollowerModel(checkpoint, adapt=context.config.adapt)
-    with stop_on_signals() as stop, Transport(zenoh_settings(args, "follower"), swarm=context.config.swarm,
-                                              role="follower", node_id=args.id, radio=context.radio) as transport:
+    model = FollowerModel(load_weights(context.config.follower_weights, "follower"), adapt=context.config.adapt)
+    with stop_on_signals(stop=stop), open_transport(args, context, "follower", args.id) as transport:
         node = FollowerNode(args.id, context.world, model, transport, context.clock,
                             config=context.config, peer_wait_ms=args.peer_wait_ms, max_age_frames=args.bn_max_age)
         try:

@@ -23,24 +23,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import threading
     from pathlib import Path
 
+    from skyseg_edge.nodes.lifeline import watch_lifeline
+    from skyseg_edge.nodes.options import check_node_arguments
+
+    check_node_arguments(args, "leader")
+    stop = threading.Event()
+    node = None
+
+    def last_words() -> None:  # the launcher is gone and this process did not stop in time
+        if node is not None:
+            node.write_status("failed", "the launcher is gone")
+
+    watch_lifeline(stop, on_exit=last_words)
+
     from skyseg_edge.atomic import write_json_atomic
-    from skyseg_edge.models import load_checkpoint
     from skyseg_edge.nodes.leader import LeaderNode
     from skyseg_edge.nodes.records import summarise
-    from skyseg_edge.nodes.runtime import configure_logging, node_context, weights_path
+    from skyseg_edge.nodes.runtime import configure_logging, load_weights, node_context, open_transport
     from skyseg_edge.pipeline import LeaderModel
-    from skyseg_edge.transport import Transport, stop_on_signals
-    from skyseg_edge.transport.options import zenoh_settings
+    from skyseg_edge.transport import stop_on_signals
 
     configure_logging(args.verbose)
     context = node_context(args, "leader")
-    checkpoint = load_checkpoint(weights_path(context.config.leader_weights, "leader"))
-    model = LeaderModel(checkpoint, adapt=context.config.adapt)
+    model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt)
     out_dir = Path(args.out)
-    with stop_on_signals() as stop, Transport(zenoh_settings(args, "leader"), swarm=context.config.swarm,
-                                              role="leader", node_id=0, radio=context.radio) as transport:
+    with stop_on_signals(stop=stop), open_transport(args, context, "leader", 0) as transport:
         node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                           frames=args.frames, followers=args.followers, deadline_ms=args.deadline_ms,
                           out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet)
@@ -59,11 +69,15 @@ def run(args: argparse.Namespace) -> int:
                        "link": context.emulation.link.name},
             **transport.counters.snapshot(),
         }
-    write_json_atomic(out_dir / "leader.json", report)
-    summary = summarise(records, followers=args.followers, leader_counters=report, confusion=node.confusion,
-                        class_names=context.world.class_names, fused_hw=context.world.setup.fused_hw,
-                        extra={"config": report["config"]})
-    write_json_atomic(out_dir / "summary.json", summary, indent=2)
+    try:
+        write_json_atomic(out_dir / "leader.json", report)
+        summary = summarise(records, followers=args.followers, leader_counters=report, confusion=node.confusion,
+                            class_names=context.world.class_names, fused_hw=context.world.setup.fused_hw,
+                            extra={"config": report["config"]})
+        write_json_atomic(out_dir / "summary.json", summary, indent=2)
+    except BaseException as error:
+        node.write_status("failed", f"{type(error).__name__}: {error}")
+        raise
     if len(records) < args.frames:
         node.write_status("failed", f"stopped after {len(records)} of {args.frames} frames")
     else:

@@ -3,7 +3,8 @@
 Every UAV is its own process talking peer to peer over Zenoh on loopback (the embedded default:
 no router). The launcher spreads the processes over the cores, waits until all are alive, shows
 a progress bar, and writes DIR/frames.jsonl (one record per frame), DIR/summary.json, a picture
-per frame in DIR/frames/ and each process's log in DIR/logs/. Ctrl-C stops every process.
+per frame in DIR/frames/ and each process's log in DIR/logs/. Ctrl-C (or SIGTERM, SIGHUP) stops
+every process within about 2 s; no process outlives the launcher, even if it is killed.
 
 Example: skyseg-edge swarm --followers 3 --frames 20 --out runs/demo --corruption fog
 """
@@ -31,35 +32,39 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from skyseg_edge.config import mission_config_from_args
+    from skyseg_edge.nodes.interrupts import StopSignals
+    from skyseg_edge.nodes.options import check_node_arguments
     from skyseg_edge.nodes.swarm import SwarmPlan, format_summary, run_swarm
     from skyseg_edge.progress import Progress
     from skyseg_edge.world import mission_world
 
+    check_node_arguments(args, "swarm")
     config = mission_config_from_args(args)
     out_dir = Path(args.out)
     if not config.scene_cache:
         config = dataclasses.replace(config, scene_cache=str(out_dir / "scenes"))
     world = mission_world(config)
     frames = range(config.first_scene, config.first_scene + args.frames)
-    if frames.stop > len(world):
-        raise SystemExit(f"error: the {config.split} split of {config.dataset} has {len(world)} scenes; "
-                         f"frames {frames.start}..{frames.stop - 1} do not fit")
-    with Progress(len(frames), "preparing scenes", enabled=not args.quiet) as bar:
-        for index in frames:
-            world.prepare([index])
-            bar.update(1)
-    shared = [*config.to_args(), "--device", args.device.name, "--link", args.link.name,
-              "--link-seed", str(args.link_seed), "--pace", str(args.pace),
-              "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms)]
-    if args.verbose:
-        shared.append("--verbose")
-    leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
-    plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
-                     leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads)
-    code, summary = run_swarm(plan, show_progress=not args.quiet)
-    if summary is None:
-        print(f"error: the mission did not complete (exit {code}); see {out_dir / 'logs'}", file=sys.stderr)
-        return code
-    print(format_summary(summary))
+    with StopSignals() as signals:  # from here on SIGINT, SIGTERM and SIGHUP stop the swarm cleanly
+        with Progress(len(frames), "preparing scenes", enabled=not args.quiet) as bar:
+            for index in frames:
+                world.prepare([index])
+                bar.update(1)
+        shared = [*config.to_args(), "--device", args.device.name, "--link", args.link.name,
+                  "--link-seed", str(args.link_seed), "--pace", str(args.pace),
+                  "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms)]
+        if args.verbose:
+            shared.append("--verbose")
+        leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
+        plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
+                         leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads)
+        outcome = run_swarm(plan, show_progress=not args.quiet, signals=signals)
+    if outcome.summary is None:
+        if outcome.code == 1:
+            print(f"error: {outcome.reason}; logs in {out_dir / 'logs'}", file=sys.stderr)
+        else:
+            print(f"{outcome.reason}; logs in {out_dir / 'logs'}", file=sys.stderr)
+        return outcome.code
+    print(format_summary(outcome.summary))
     print(f"\nwrote {out_dir / 'frames.jsonl'}, {out_dir / 'summary.json'} and {out_dir / 'frames'}/")
     return 0

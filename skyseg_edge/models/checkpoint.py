@@ -15,6 +15,7 @@ A checkpoint file is one `torch.save` dict of plain python values and tensors (i
 from __future__ import annotations
 
 import os
+import pickle
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,7 +90,7 @@ def load_checkpoint(
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:
-        raise ValueError(f"checkpoint {path} cannot be read as a torch file: {error}") from error
+        raise ValueError(f"checkpoint {path} cannot be read as a torch file: {_load_failure(error)}") from error
     _check_payload(payload, path)
     model_name, num_classes = payload["model_name"], payload["num_classes"]
     if expected_model is not None and model_name != expected_model:
@@ -114,6 +115,16 @@ def load_checkpoint(
         training=payload["training"],
         norm_stats=payload["norm_stats"],
     )
+
+
+def _load_failure(error: Exception) -> str:
+    """What `torch.load` found wrong, in one short sentence (its own messages run to paragraphs)."""
+    if isinstance(error, EOFError):
+        return "it is empty or cut short"
+    if isinstance(error, pickle.UnpicklingError):
+        return "it is not a torch file, or holds more than tensors and plain values"
+    first = next((line for line in str(error).splitlines() if line.strip()), type(error).__name__)
+    return first.split(". ")[0].rstrip(".")
 
 
 def _fp16(tensor: Tensor) -> Tensor:

@@ -1,13 +1,19 @@
-"""Command-line options of the node processes: the groups every node takes, and the frame
-loop's timing (how long the leader and the followers wait)."""
+"""Command-line options of the node processes: the groups every node takes, the frame loop's
+timing (how long the leader and the followers wait), and the checks of their values that
+argparse cannot make alone (`check_node_arguments`)."""
 
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
+from pathlib import Path
 
-from skyseg_edge.arguments import positive_float
+from skyseg_edge.arguments import UsageError, positive_float
 from skyseg_edge.config import add_mission_arguments
+from skyseg_edge.data.datasets import DatasetError, open_dataset
 from skyseg_edge.emulation import add_emulation_arguments
+from skyseg_edge.transport.keys import validate_swarm
 from skyseg_edge.transport.options import add_zenoh_arguments
 
 DEFAULT_DEADLINE_MS = 20_000.0
@@ -32,3 +38,64 @@ def add_node_arguments(parser: argparse.ArgumentParser, *, zenoh: bool = True) -
     if zenoh:
         add_zenoh_arguments(parser)
     add_timing_arguments(parser)
+
+
+def check_writable_folder(option: str, path: str | os.PathLike) -> None:
+    """UsageError unless `path` is a folder this process can write in, or one it can create
+    (nothing is created: the nearest existing parent must be a writable folder)."""
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise UsageError(option, f"{path} is not a folder")
+        try:
+            with tempfile.TemporaryFile(dir=path):
+                pass
+        except OSError as error:
+            raise UsageError(option, f"cannot write in {path}: {error.strerror}") from None
+        return
+    parent = path.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(option, f"cannot create {path}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(option, f"cannot create {path}: {parent} is not writable")
+
+
+def _check_file(option: str, path: str) -> None:
+    if not Path(path).is_file():
+        raise UsageError(option, f"no file {path}" + (" (it is a folder)" if Path(path).is_dir() else ""))
+
+
+def check_node_arguments(args: argparse.Namespace, command: str) -> None:
+    """The values argparse cannot check alone, for `command` (`leader`, `follower` or `swarm`),
+    before anything loads: the swarm name is one key chunk, the data set opens and holds the
+    frames, the checkpoints and the Zenoh config file named exist, the output folders can be
+    written. Raises UsageError naming the option."""
+    try:
+        validate_swarm(args.swarm)
+    except ValueError as error:
+        raise UsageError("--swarm", f"{error} (one key chunk: no / * $ # ?)") from None
+    try:
+        dataset = open_dataset(args.dataset, args.split)
+    except DatasetError as error:
+        raise UsageError("--dataset", str(error)) from None
+    if args.first_scene < 0:
+        raise UsageError("--first-scene", f"expected an integer >= 0, got {args.first_scene}")
+    frames = getattr(args, "frames", None)
+    if frames is not None and args.first_scene + frames > len(dataset):
+        raise UsageError("--frames", f"the {args.split} split of {args.dataset} has {len(dataset)} scenes; "
+                                     f"frames {args.first_scene}..{args.first_scene + frames - 1} do not fit")
+    roles = ("leader", "follower") if command == "swarm" else (command,)
+    for role in roles:
+        weights = getattr(args, f"{role}_weights")
+        if weights:
+            _check_file(f"--{role}-weights", weights)
+    if getattr(args, "zenoh_config", None):
+        _check_file("--zenoh-config", args.zenoh_config)
+    if getattr(args, "out", None) is not None:
+        check_writable_folder("--out", args.out)
+    if getattr(args, "report", None):
+        check_writable_folder("--report", Path(args.report).parent)
+    if args.scene_cache:
+        check_writable_folder("--scene-cache", args.scene_cache)

@@ -1,16 +1,21 @@
-"""What every node process sets up before its loop: CPU share, world, models, clocks, radio.
+"""What every node process sets up before its loop: CPU share, world, models, clocks, radio,
+its Zenoh transport.
 
 The leader and follower commands call these and then hand everything to their node class, so
-the two agree on what a mission option means.
+the two agree on what a mission option means. What can fail here for reasons outside the
+program (a checkpoint that cannot be read, a port in use, a configuration Zenoh refuses) fails
+as a `CommandError`: one line, exit code 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from skyseg_edge.arguments import CommandError
 from skyseg_edge.config import MissionConfig, mission_config_from_args
 from skyseg_edge.emulation import CpuShare, DeviceClock, EmulationSettings, apply_cpu_share
 from skyseg_edge.emulation.radio import Radio
@@ -54,6 +59,35 @@ def weights_path(explicit: str, role: str) -> Path:
 
     path = Path(explicit) if explicit else DEFAULT_WEIGHTS[role]
     if not path.exists():
-        raise SystemExit(f"error: no checkpoint at {path}; train one with `skyseg-edge train {role}` "
-                         f"or pass --{role.split('-')[0]}-weights")
+        raise CommandError(f"no checkpoint at {path}; train one with `skyseg-edge train {role}` "
+                           f"or pass --{role.split('-')[0]}-weights")
     return path
+
+
+def load_weights(explicit: str, role: str):
+    """The role's checkpoint (`weights_path`), loaded; CommandError if it cannot be."""
+    from skyseg_edge.models import load_checkpoint
+
+    path = weights_path(explicit, role)
+    try:
+        return load_checkpoint(path)
+    except (OSError, ValueError) as error:
+        raise CommandError(f"cannot load the {role} checkpoint: {error}") from error
+
+
+#: Where in Zenoh's Rust sources an error was raised (" at /root/.cargo/.../tcp.rs:61."): noise
+#: in a message for the person who runs the command.
+_RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+
+
+def open_transport(args: argparse.Namespace, context: NodeContext, role: str, node_id: int):
+    """The node's Transport (a context manager) with its Zenoh settings from `args`;
+    CommandError if Zenoh refuses them (a port in use, a configuration file it rejects)."""
+    from skyseg_edge.transport import Transport
+    from skyseg_edge.transport.options import zenoh_settings
+
+    try:
+        return Transport(zenoh_settings(args, role), swarm=context.config.swarm, role=role, node_id=node_id,
+                         radio=context.radio)
+    except (ConnectionError, ValueError) as error:
+        raise CommandError(_RUST_LOCATION.sub("", str(error))) from error
