@@ -212,11 +212,12 @@ class SwarmLauncher:
             child.log_file.close()
         self.lifeline.close()
 
-    def settle_status(self, reason: str) -> None:
+    def settle_status(self, reason: str, *, override: bool = False) -> None:
         """Once no child runs: `status.json` says `failed` with `reason` unless the leader
-        already wrote `done` or `failed`."""
+        already wrote `done` or `failed` (`override`: the launcher stopped the mission, and its
+        reason is the cause; the leader's would only say that it was stopped)."""
         status = self._status()
-        if status.get("state") in ("done", "failed"):
+        if status.get("state") == "done" or (status.get("state") == "failed" and not override):
             return
         write_json_atomic(self.plan.out_dir / "status.json", {**status, "state": "failed", "reason": reason})
 
@@ -260,12 +261,13 @@ def run_swarm(plan: SwarmPlan, *, show_progress: bool = True, signals: StopSigna
     for stale in (FRAME_LOG, "status.json", "summary.json", "leader.json"):
         (plan.out_dir / stale).unlink(missing_ok=True)
     launcher = SwarmLauncher(plan)
-    grace_s, reason = STOP_GRACE_S, "the launcher failed"
+    grace_s, reason, stopped_here = STOP_GRACE_S, "the launcher failed", True
     try:
         try:
             leader = launcher.start()
             code = launcher.watch(leader, show_progress)
             signals.stopping()
+            stopped_here = False
             if code == 0:
                 grace_s, reason = FINISH_GRACE_S, "the leader exited without saying why"
             else:
@@ -283,7 +285,7 @@ def run_swarm(plan: SwarmPlan, *, show_progress: bool = True, signals: StopSigna
             launcher.stop(grace_s, signals.hurry)
             trim_frame_log(plan.out_dir / FRAME_LOG)
     finally:
-        launcher.settle_status(reason)
+        launcher.settle_status(reason, override=stopped_here)
     if code != 0:
         return MissionOutcome(code, reason=reason)
     if signals.received is not None:  # a signal while the followers finished: no summary
