@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -15,6 +14,7 @@ import torch
 from skyseg_edge.adapt import record_bn_statistics, record_ln_statistics
 from skyseg_edge.data import FLOODNET_CLASSES
 from skyseg_edge.models import create, save_checkpoint
+from skyseg_edge.nodes.records import read_frame_records
 
 #: Small enough for CI, large enough that BN statistics travel between followers.
 TEST_FRAMES = 3
@@ -56,16 +56,8 @@ def stop_all(processes) -> None:
 
 
 def frames_written(out_dir: Path) -> list[dict]:
-    path = out_dir / "frames.jsonl"
-    if not path.exists():
-        return []
-    records = []
-    for line in path.read_text().splitlines():
-        try:
-            records.append(json.loads(line))
-        except ValueError:
-            break
-    return records
+    """The frame records the leader wrote so far (the log may still be growing)."""
+    return read_frame_records(out_dir / "frames.jsonl")
 
 
 def wait_for(condition, timeout_s: float, what: str) -> None:

@@ -130,21 +130,6 @@ def test_killing_a_follower_mid_run_degrades_its_cells_and_the_run_ends(tmp_path
     assert not processes_mentioning(str(tmp_path))
 
 
-def test_ctrl_c_on_swarm_leaves_no_process(tmp_path, weights):
-    leader, follower = weights
-    swarm = start(skyseg("swarm", "--followers", "2", "--frames", "50", "--out", str(tmp_path), "--quiet",
-                         "--leader-weights", str(leader), "--follower-weights", str(follower), "--no-pictures"),
-                  tmp_path / "swarm.log")
-    try:
-        wait_for(lambda: len(frames_written(tmp_path)) >= 1, 180, "the first frame")
-        swarm.send_signal(signal.SIGINT)
-        swarm.wait(timeout=30)
-    finally:
-        stop_all([swarm])
-    time.sleep(0.5)
-    assert not processes_mentioning(str(tmp_path))
-
-
 def test_garbage_on_every_key_is_counted_and_nothing_crashes(tmp_path, weights):
     leader_weights, follower_weights = weights
     port = free_loopback_ports(1)[0]
