@@ -157,10 +157,12 @@ class FollowerNode:
             image = self.world.follower_image(index, box)
         peers = [stats for _, stats in self.bank.for_frame(request.frame_id)]
         output = follower_step(self.model, image, peers=peers)
+        # The post-processing is inside the forward pass on the device: paced before it (see the leader).
+        postprocess = self.clock.advance(output.timings_ms["follower_postprocess_ms"],
+                                         device_ms=stages.INCLUDED_IN_INFERENCE_MS)
         times.add(stages.FOLLOWER_INFERENCE, self.clock.compute(self.model.checkpoint.model_name, image.shape[:2],
-                                                            output.timings_ms["follower_inference_ms"]))
-        times.add(stages.FOLLOWER_POSTPROCESS, self.clock.advance(output.timings_ms["follower_postprocess_ms"],
-                                                                  device_ms=stages.INCLUDED_IN_INFERENCE_MS))
+                                                                output.timings_ms["follower_inference_ms"]))
+        times.add(stages.FOLLOWER_POSTPROCESS, postprocess)
         timings = {}
         for stage, stage_time in times.stages.items():
             timings[f"{stage}_wall_ms"] = stage_time.wall_ms

@@ -220,10 +220,12 @@ class LeaderNode:
         output = leader_step(self.model, image, fused_hw=setup.fused_hw, grid=setup.grid,
                              k=min(len(live), setup.grid[0] * setup.grid[1]), selection=self.selection,
                              rng=selection_rng(self.config.seed, frame_id))
+        # The upsampling is inside the forward pass on the device: paced before it, so that under
+        # --pace realtime the pass's device time covers both.
+        upsample = self.clock.advance(output.timings_ms["upsample_ms"], device_ms=stages.INCLUDED_IN_INFERENCE_MS)
         times.add(stages.LEADER_INFERENCE, self.clock.compute(self.model.checkpoint.model_name, image.shape[:2],
                                                               output.timings_ms["leader_inference_ms"]))
-        times.add(stages.UPSAMPLE, self.clock.advance(output.timings_ms["upsample_ms"],
-                                                      device_ms=stages.INCLUDED_IN_INFERENCE_MS))
+        times.add(stages.UPSAMPLE, upsample)
         times.add(stages.SELECTION, self.clock.advance(output.timings_ms["selection_ms"]))
 
         assignment = assign_cells(output.cells, live)

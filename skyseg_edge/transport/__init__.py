@@ -14,7 +14,7 @@ from skyseg_edge.transport.config import (
 from skyseg_edge.transport.counters import ByteCounters
 from skyseg_edge.transport.inbox import Delivery, Inbox, LivelinessEvent, Received
 from skyseg_edge.transport.keys import FOLLOWER, LEADER, LEADER_ID
-from skyseg_edge.transport.session import Transport
+from skyseg_edge.transport.session import NodeIdTaken, Transport
 from skyseg_edge.transport.shutdown import stop_on_signals
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "Delivery",
     "Inbox",
     "LivelinessEvent",
+    "NodeIdTaken",
     "Received",
     "Transport",
     "ZenohSettings",
