@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
             "fused_hw": list(context.world.setup.fused_hw),
             "confusion": node.confusion.tolist(),
             "config": {**vars(context.config), "device": context.emulation.device.name,
-                       "link": context.emulation.link.name},
+                       "link": context.emulation.link.name, "pace": str(context.emulation.pace)},
             **transport.counters.snapshot(),
         }
     try:

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from skyseg_edge.atomic import write_json_atomic
-from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
+from skyseg_edge.emulation import DeviceClock, FrameTimes, Pace, StageTime
 from skyseg_edge.metrics import confusion_matrix, mean_iou
 from skyseg_edge.nodes import stages
 from skyseg_edge.nodes.admission import check_result
@@ -325,7 +325,7 @@ class LeaderNode:
                     if stop.is_set():
                         break
                     record = self.run_frame(frame_id, stop)
-                    overruns = sum(1 for r in self.log.records if r["overrun_stages"])
+                    overruns = sum(1 for r in self.log.records if r["overrun_stages"]) if self.clock.pace is Pace.REALTIME else 0
                     bar.update(1, mIoU=record["miou"], followers=len(record["followers_alive"]),
                                degraded=sum(r["degraded"] for r in self.log.records),
                                **({"overruns": overruns} if overruns else {}))

@@ -317,7 +317,7 @@ def format_summary(summary: dict) -> str:
         lines.append(f"| {stage} | {stats['p50']:.1f} | {stats['p95']:.1f} | "
                      f"{stats['device_p50']:.1f} | {stats['device_p95']:.1f} |")
     overruns = summary["overruns"]
-    if overruns["frames"]:
+    if overruns["frames"] and summary.get("config", {}).get("pace") == "realtime":
         stages = ", ".join(f"{stage} {count}" for stage, count in overruns["per_stage"].items())
         lines += ["", f"the host overran its device time in {overruns['frames']} of {summary['frames']} frames "
                       f"({stages}); the wall clock fell {overruns['wall_behind_device_ms']:.0f} ms behind the device "
