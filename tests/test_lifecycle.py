@@ -72,6 +72,21 @@ def test_a_reader_of_a_growing_log_sees_whole_records_only(tmp_path):
     assert seen == sorted(seen)
 
 
+def test_pictures_are_written_whole_under_their_own_name(tmp_path):
+    import cv2
+    import numpy as np
+
+    from skyseg_edge.nodes.pictures import PictureWriter
+
+    picture = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    writer = PictureWriter()
+    writer.submit(tmp_path / "frames" / "frame-00000.png", lambda: picture)
+    writer.close()
+    assert [p.name for p in (tmp_path / "frames").iterdir()] == ["frame-00000.png"]
+    written = cv2.imread(str(tmp_path / "frames" / "frame-00000.png"))
+    assert np.array_equal(written[..., ::-1], picture)
+
+
 # -- the lifeline ----------------------------------------------------------------------------
 
 NODE = textwrap.dedent("""

@@ -13,6 +13,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from skyseg_edge.atomic import atomic_path
 from skyseg_edge.data import colorize
 
 #: Box colours of followers 1, 2, 3, ... (RGB), repeated beyond.
@@ -60,7 +61,8 @@ def frame_picture(leader_image: np.ndarray, coarse_labels: np.ndarray, fused_lab
 
 
 class PictureWriter:
-    """Writes RGB pictures as PNG files from a background thread; `close()` waits for all."""
+    """Writes RGB pictures as PNG files from a background thread, each complete or absent;
+    `close()` waits for all."""
 
     def __init__(self):
         self._queue: queue.Queue = queue.Queue(maxsize=64)
@@ -79,7 +81,11 @@ class PictureWriter:
             path, render, args, kwargs = item
             picture = render(*args, **kwargs)
             path.parent.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(path), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+            encoded, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+            if not encoded:
+                raise ValueError(f"cannot encode {path} as PNG")
+            with atomic_path(path) as partial:  # a process killed mid-write leaves no torn PNG
+                partial.write_bytes(png.tobytes())
 
     def close(self) -> None:
         self._queue.put(None)
