@@ -45,19 +45,19 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, scene_cache=str(out_dir / "scenes"))
     world = mission_world(config)
     frames = range(config.first_scene, config.first_scene + args.frames)
+    shared = [*config.to_args(), "--device", args.device.name, "--link", args.link.name,
+              "--link-seed", str(args.link_seed), "--pace", str(args.pace),
+              "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms)]
+    if args.verbose:
+        shared.append("--verbose")
+    leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
+    plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
+                     leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads)
     with StopSignals() as signals:  # from here on SIGINT, SIGTERM and SIGHUP stop the swarm cleanly
         with Progress(len(frames), "preparing scenes", enabled=not args.quiet) as bar:
             for index in frames:
                 world.prepare([index])
                 bar.update(1)
-        shared = [*config.to_args(), "--device", args.device.name, "--link", args.link.name,
-                  "--link-seed", str(args.link_seed), "--pace", str(args.pace),
-                  "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms)]
-        if args.verbose:
-            shared.append("--verbose")
-        leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
-        plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
-                         leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads)
         outcome = run_swarm(plan, show_progress=not args.quiet, signals=signals)
     if outcome.summary is None:
         if outcome.code == 1:
