@@ -12,7 +12,7 @@ How a command ends, in one place (`main`):
 | 0 | it did its work | |
 | 1 | a failure at run time (`CommandError`, or anything unexpected) | one `error:` line |
 | 2 | a bad option value (argparse, or `UsageError` after parsing) | one `PROG: error: argument ...` line |
-| 128 + N | stopped by signal N (130: Ctrl-C) | |
+| 128 + N | stopped by signal N (130: Ctrl-C; a node's graceful stop on a first signal exits 0) | |
 
 An unexpected exception is one line `error: <type>: <message> (run with -v for the traceback)`;
 with `skyseg-edge -v COMMAND` (or a command's own `-v` / `--verbose`) every failure propagates
