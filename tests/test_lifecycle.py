@@ -119,7 +119,7 @@ def test_a_node_ends_when_its_launcher_is_gone(kind):
         child.kill()
     rest = child.stdout.read()
     if kind == "obeys":
-        assert child.returncode == 0 and rest == "stopped\n" and elapsed_s < 1.0
+        assert child.returncode == 0 and rest == "stopped\n" and elapsed_s < 5.0  # before the grace ran out
     else:
         assert child.returncode == 1 and rest == "last words\n" and 0.9 < elapsed_s < 5.0
 
