@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt)
         transport.limit_payloads(payload_limits(context.world, bn_channels=None))
         node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
-                          frames=args.frames, followers=args.followers, deadline_ms=args.deadline_ms,
+                          frames=args.frames, deadline_ms=args.deadline_ms,
                           out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet)
         try:
             records = node.run(stop, args.wait_s)

@@ -32,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from skyseg_edge.config import mission_config_from_args
+    from skyseg_edge.emulation import Pace
     from skyseg_edge.nodes.interrupts import StopSignals
     from skyseg_edge.nodes.options import check_node_arguments
     from skyseg_edge.nodes.swarm import SwarmPlan, format_summary, run_swarm
@@ -52,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
         shared.append("--verbose")
     leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
     plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
-                     leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads)
+                     leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads,
+                     realtime=args.pace is Pace.REALTIME)
     with StopSignals() as signals:  # from here on SIGINT, SIGTERM and SIGHUP stop the swarm cleanly
         with Progress(len(frames), "preparing scenes", enabled=not args.quiet) as bar:
             for index in frames:

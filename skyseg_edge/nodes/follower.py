@@ -11,10 +11,11 @@ Per patch request (frame t):
    each other participant of frame t (results first: the result path never waits for peers).
 
 Every message is checked against the mission before it is used (`nodes/admission.py`);
-malformed ones are counted with their reason and dropped. No message moves a barrier that later real ones must pass: a request of any frame is served in turn, the peers'
-statistics are awaited only for the frame just before the request's, and a new leader (its
-liveliness token back after it left) starts the follower afresh. The node keeps running until
-SIGINT / SIGTERM.
+malformed ones are counted with their reason and dropped. No message moves a barrier that later
+real ones must pass: a request of any frame is served in turn (at most `MAX_PENDING_REQUESTS`
+wait; a newer one pushes out the oldest, counted), the peers' statistics are awaited only for
+the frame just before the request's, and a new leader (its liveliness token back after it left)
+starts the follower afresh. The node keeps running until SIGINT / SIGTERM.
 """
 
 from __future__ import annotations
@@ -42,6 +43,9 @@ from skyseg_edge.world import World
 log = logging.getLogger(__name__)
 
 POLL_S = 0.05
+#: Requests waiting to be served at most: the leader sends one per frame, and stops sending to
+#: a follower that misses a deadline, so a real follower has one or two waiting.
+MAX_PENDING_REQUESTS = 4
 #: BN-statistic arrivals remembered for the device clock, oldest forgotten first.
 _BN_DELIVERIES_KEPT = 256
 
@@ -68,6 +72,8 @@ class FollowerNode:
         self.frames_done = 0
         #: Frames adapted without some peer's statistics of the frame before (peer wait expired).
         self.frames_without_peers = 0
+        #: Waiting requests pushed out by newer ones (`MAX_PENDING_REQUESTS`).
+        self.requests_superseded = 0
         self._leader_left = False
         layout = model.bn.layout if model.bn is not None else None
         self._bn_check = {"bn_fingerprint": layout.fingerprint, "bn_channels": layout.total_channels} if layout else {}
@@ -110,6 +116,11 @@ class FollowerNode:
                 del self.bn_delivery_ms[next(iter(self.bn_delivery_ms))]
             self.bank.put(message.sender_id, message.frame_id, BnStatistics.from_message(message))
         elif isinstance(message, PatchRequest):
+            if len(self.pending) == MAX_PENDING_REQUESTS:
+                dropped, _ = self.pending.popleft()
+                self.requests_superseded += 1
+                log.warning("dropped the waiting request of frame %d: %d newer ones wait",
+                            dropped.frame_id, MAX_PENDING_REQUESTS)
             self.pending.append((message, delivery))
 
     def _drain(self, timeout_s: float) -> None:
@@ -201,6 +212,7 @@ class FollowerNode:
             "node": self.name,
             "frames": self.frames_done,
             "frames_without_peers": self.frames_without_peers,
+            "requests_superseded": self.requests_superseded,
             "device_clock_ms": self.clock.now_ms(),
             **self.transport.counters.snapshot(),
         }

@@ -66,7 +66,7 @@ class LeaderNode:
     """The leader UAV of one mission of `frames` frames."""
 
     def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, *,
-                 config: MissionConfig, frames: int, followers: int, deadline_ms: float, out_dir: Path | None,
+                 config: MissionConfig, frames: int, deadline_ms: float, out_dir: Path | None,
                  pictures: bool = True, show_progress: bool = True):
         self.world = world
         self.model = model
@@ -74,7 +74,7 @@ class LeaderNode:
         self.clock = clock
         self.config = config
         self.frames = frames
-        self.followers_expected = followers
+        self.followers_expected = config.followers
         self.deadline_s = deadline_ms / 1000.0
         self.out_dir = out_dir
         self.show_progress = show_progress
@@ -92,19 +92,18 @@ class LeaderNode:
     # -- intake --------------------------------------------------------------------------
 
     def _take(self, timeout_s: float) -> object | None:
-        """The next inbox item; liveliness events are applied here and not returned."""
+        """The next inbox item (None if none came within `timeout_s`); a follower's liveliness
+        event is applied here before it is returned."""
         try:
             item = self.inbox.get(timeout=timeout_s)
         except queue.Empty:
             return None
-        if isinstance(item, LivelinessEvent):
-            if item.role == FOLLOWER:
-                (self.alive.add if item.joined else self.alive.discard)(item.node_id)
-                self.silent.pop(item.node_id, None)
-                if item.joined:
-                    self.transport.prepare_publishers([item.node_id])
-                log.info("follower %d %s", item.node_id, "joined" if item.joined else "left")
-            return item
+        if isinstance(item, LivelinessEvent) and item.role == FOLLOWER:
+            (self.alive.add if item.joined else self.alive.discard)(item.node_id)
+            self.silent.pop(item.node_id, None)
+            if item.joined:
+                self.transport.prepare_publishers([item.node_id])
+            log.info("follower %d %s", item.node_id, "joined" if item.joined else "left")
         return item
 
     def _flying(self, frame_id: int) -> list[int]:

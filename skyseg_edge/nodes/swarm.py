@@ -103,6 +103,8 @@ class SwarmPlan:
     follower_args: list[str]
     cores: tuple[int, ...] | None = None
     threads: int | None = None
+    #: Under `--pace realtime` the progress bar counts the frames where the host overran.
+    realtime: bool = False
 
 
 def _node_command(role: str, args: list[str]) -> list[str]:
@@ -174,8 +176,10 @@ class SwarmLauncher:
                 records = self._frames_done()
                 if len(records) > bar.count:
                     last = records[-1]
+                    overruns = sum(1 for r in records if r["overrun_stages"]) if self.plan.realtime else 0
                     bar.update(len(records) - bar.count, alive=f"{len(last['followers_alive'])}/{self.plan.followers}",
-                               mIoU=last["miou"], degraded=sum(r["degraded"] for r in records))
+                               mIoU=last["miou"], degraded=sum(r["degraded"] for r in records),
+                               **({"overruns": overruns} if overruns else {}))
                 elif status.get("state") == "waiting":
                     bar.set(alive=f"{len(status['alive'])}/{status['expected']}")
                 dead = [c for c in self.children[:-1] if c.process.poll() is not None]
