@@ -279,3 +279,25 @@ def test_overruns_count_frames_and_stages_and_the_wall_clocks_lag():
     assert overruns["frames"] == 1
     assert overruns["per_stage"] == {"e2e": 1, "follower_inference": 1, "leader_inference": 1}
     assert overruns["wall_behind_device_ms"] == 250.0, "300 ms behind, then 50 ms made up"
+
+
+def test_follower_bytes_of_each_frame_sum_to_the_followers_totals():
+    def report(sender, peer):
+        bn = tally(1, 71_488, 72_000)
+        link = f"{sender}->{peer}"
+        return {"sent": {"by_type": {"bnstats": tally(2, 2 * 71_488, 2 * 72_000)},
+                         "by_link": {link: tally(2, 2 * 71_488, 2 * 72_000)},
+                         "by_frame": {"0": {"bnstats": bn}, "1": {"bnstats": bn}},
+                         "by_frame_link": {"0": {link: bn}, "1": {link: bn}}}}
+
+    reports = [report("follower-1", "follower-2"), report("follower-2", "follower-1")]
+    records = frame_records.with_follower_bytes([record(0, [True, True]), record(1, [True, True])], reports)
+    assert records[1]["follower_bytes"]["sent"]["by_type"]["bnstats"] == tally(2, 2 * 71_488, 2 * 72_000)
+    assert records[1]["follower_bytes"]["sent"]["by_link"]["follower-2->follower-1"] == tally(1, 71_488, 72_000)
+    summed = {"messages": 0, "data_bytes": 0, "payload_bytes": 0}
+    for r in records:
+        for field, value in r["follower_bytes"]["sent"]["by_type"]["bnstats"].items():
+            summed[field] += value
+    totals = frame_records.follower_totals(reports)
+    assert summed == totals["sent"]["by_type"]["bnstats"] == tally(4, 4 * 71_488, 4 * 72_000)
+    assert totals["received"] == {"by_type": {}, "by_link": {}}

@@ -189,11 +189,11 @@ def test_a_follower_that_comes_back_rejoins(tmp_path, weights):
     assert any(2 in [c["follower"] for c in r["cells"]] for r in records[without[-1] + 1:])
 
 
-def summed_leader_bytes(records):
-    """The records' `leader_bytes`, summed tally by tally."""
+def summed_bytes(records, key):
+    """The records' `key` byte tallies (`leader_bytes`, `follower_bytes`), summed tally by tally."""
     total = {"sent": {"by_type": {}, "by_link": {}}, "received": {"by_type": {}, "by_link": {}}}
     for record in records:
-        for direction, views in record["leader_bytes"].items():
+        for direction, views in record[key].items():
             for view, tallies in views.items():
                 for name, counts in tallies.items():
                     into = total[direction][view].setdefault(name, {"messages": 0, "data_bytes": 0,
@@ -221,7 +221,11 @@ def test_results_past_the_deadline_are_counted_late_and_every_frame_is_still_fus
     # late result arrives: at least one late result, and some frames without cells.
     assert summary["late_results"] >= 1
     # The records account for every byte of the leader's links, late results included.
-    assert summed_leader_bytes(records) == summary["leader_bytes"]
+    assert summed_bytes(records, "leader_bytes") == summary["leader_bytes"]
+    # ... and of every follower's links, BN statistics included.
+    assert summed_bytes(records, "follower_bytes") == summary["follower_bytes"]
+    assert summary["follower_bytes"]["sent"]["by_type"]["bnstats"] == summary["bytes"]["bnstats"]
+    assert summary["bytes"]["bnstats"]["messages"] > 0
     for kind, direction in (("patch_request", "sent"), ("result", "received")):
         assert summary["leader_bytes"][direction]["by_type"][kind] == summary["bytes"][kind]
     received = summary["bytes"]["result"]

@@ -12,6 +12,10 @@ end a `summary.json` built from the records and the byte counters of every node:
   follower sends its peers in one frame);
 - `leader_bytes`: the leader's counters per direction (`sent`, `received`), `by_type` and
   `by_link`; the frame records' `leader_bytes` (what each frame added) sum to it;
+- `follower_bytes`: the same for every follower's counters added up (BN statistics both ways,
+  results sent, requests received); the launcher writes each frame record's `follower_bytes`
+  (the followers' messages carrying that frame's id) once the followers' reports are in, and
+  these sum to it (a message of a frame the leader never flew is only in the total);
 - `latency_ms`: per stage and `e2e`, `p50` / `p95` on the wall clock and `device_p50` /
   `device_p95` on the device clock;
 - `overruns`: frames where the host took longer than the device would have, overruns per stage,
@@ -111,6 +115,43 @@ def counter_totals(snapshot: Mapping) -> dict[str, dict[str, dict[str, dict[str,
     }
 
 
+def _add_tallies(into: dict, tallies: Mapping) -> None:
+    for name, tally in tallies.items():
+        total = into.setdefault(name, {"messages": 0, "data_bytes": 0, "payload_bytes": 0})
+        for field in total:
+            total[field] += int(tally[field])
+
+
+def follower_totals(reports: Iterable[Mapping]) -> dict[str, dict[str, dict[str, dict[str, int]]]]:
+    """The followers' `counter_totals`, added up: every byte they sent and received, by type
+    and by link."""
+    totals: dict = {direction: {"by_type": {}, "by_link": {}} for direction in ("sent", "received")}
+    for report in reports:
+        for direction, views in counter_totals(report).items():
+            for view, tallies in views.items():
+                _add_tallies(totals[direction][view], tallies)
+    return totals
+
+
+def follower_frame_bytes(reports: Iterable[Mapping], frame_id: int) -> dict[str, dict[str, dict[str, dict[str, int]]]]:
+    """What the followers sent and received of messages carrying frame `frame_id`, by type and
+    by link (their counters' `by_frame` and `by_frame_link`), added up over the followers."""
+    frame = str(frame_id)
+    totals: dict = {direction: {"by_type": {}, "by_link": {}} for direction in ("sent", "received")}
+    for report in reports:
+        for direction in ("sent", "received"):
+            counted = report.get(direction, {})
+            _add_tallies(totals[direction]["by_type"], counted.get("by_frame", {}).get(frame, {}))
+            _add_tallies(totals[direction]["by_link"], counted.get("by_frame_link", {}).get(frame, {}))
+    return totals
+
+
+def with_follower_bytes(records: list[dict], reports: Iterable[Mapping]) -> list[dict]:
+    """The frame records, each with `follower_bytes` (`follower_frame_bytes` of its frame)."""
+    reports = list(reports)
+    return [{**record, "follower_bytes": follower_frame_bytes(reports, record["frame"])} for record in records]
+
+
 def counter_delta(now: Mapping, before: Mapping | None) -> dict[str, dict[str, dict[str, dict[str, int]]]]:
     """What the `counter_totals` `now` added to `before` (None: nothing counted before); tallies
     that did not change are left out."""
@@ -146,6 +187,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
         "followers": followers,
         "bytes": sent,
         "leader_bytes": counter_totals(leader_counters),
+        "follower_bytes": follower_totals(follower_counters),
         "bytes_per_follower_per_frame": {
             "result": sent["result"]["data_bytes"] // sent["result"]["messages"] if sent["result"]["messages"] else 0,
             "bnstats": sent["bnstats"]["data_bytes"] // participations if participations else 0,

@@ -29,11 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from skyseg_edge.atomic import write_json_atomic
+from skyseg_edge.atomic import write_json_atomic, write_text_atomic
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
 from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import Lifeline
-from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log
+from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log, with_follower_bytes
 from skyseg_edge.progress import Progress
 from skyseg_edge.transport import FOLLOWER, LEADER
 from skyseg_edge.transport.options import LocalSwarmEndpoints
@@ -234,8 +234,10 @@ class SwarmLauncher:
             path = out / f"follower-{follower_id}.json"
             if path.exists():
                 follower_reports.append(json.loads(path.read_text()))
+        records = with_follower_bytes(self._frames_done(), follower_reports)
+        write_text_atomic(out / FRAME_LOG, "".join(json.dumps(record) + "\n" for record in records))
         summary = summarise(
-            self._frames_done(), followers=self.plan.followers, leader_counters=leader_report,
+            records, followers=self.plan.followers, leader_counters=leader_report,
             follower_counters=follower_reports, confusion=np.array(leader_report["confusion"]),
             class_names=tuple(leader_report["class_names"]), fused_hw=tuple(leader_report["fused_hw"]),
             extra={"config": leader_report["config"],

@@ -1,7 +1,7 @@
 """Byte counters: messages, data bytes and payload bytes, sent and received.
 
 Counted per message type (`patch_request`, `result`, `bnstats`), per link (`sender->receiver`,
-node names such as `follower-2->leader`) and per frame id (split by message type). Data bytes are
+node names such as `follower-2->leader`) and per frame id (split by message type, and by link). Data bytes are
 the arrays only; payload bytes are the whole Zenoh payload, header included (DESIGN section 3).
 Rejected payloads are counted per key kind (`malformed`) and per key kind and reason
 (`rejected`: `wire` for a payload that is not a valid message, otherwise what the message got
@@ -39,9 +39,11 @@ class _Direction:
         self.by_type: dict[str, Tally] = defaultdict(Tally)
         self.by_link: dict[str, Tally] = defaultdict(Tally)
         self.by_frame: dict[int, dict[str, Tally]] = defaultdict(lambda: defaultdict(Tally))
+        self.by_frame_link: dict[int, dict[str, Tally]] = defaultdict(lambda: defaultdict(Tally))
 
     def add(self, msg_type: str, link: str, frame_id: int, data_bytes: int, payload_bytes: int) -> None:
-        for tally in (self.by_type[msg_type], self.by_link[link], self.by_frame[frame_id][msg_type]):
+        for tally in (self.by_type[msg_type], self.by_link[link], self.by_frame[frame_id][msg_type],
+                      self.by_frame_link[frame_id][link]):
             tally.add(data_bytes, payload_bytes)
 
     def snapshot(self) -> dict:
@@ -51,6 +53,10 @@ class _Direction:
             "by_frame": {
                 str(frame): {name: asdict(t) for name, t in sorted(types.items())}
                 for frame, types in sorted(self.by_frame.items())
+            },
+            "by_frame_link": {
+                str(frame): {name: asdict(t) for name, t in sorted(links.items())}
+                for frame, links in sorted(self.by_frame_link.items())
             },
         }
 
@@ -100,7 +106,8 @@ class ByteCounters:
     def snapshot(self) -> dict:
         """{"sent": {...}, "received": {...}, "malformed": {kind: n}, "rejected": {kind: {reason:
         n}}, "dropped": {kind: n}},
-        where each direction has `by_type`, `by_link` and `by_frame` (frame -> type) tallies of
+        where each direction has `by_type`, `by_link`, `by_frame` (frame -> type) and
+        `by_frame_link` (frame -> link) tallies of
         {"messages", "data_bytes", "payload_bytes"}."""
         with self._lock:
             return {
