@@ -156,3 +156,22 @@ def test_sends_on_a_closed_transport_fail_clearly():
     transport.close()  # idempotent
     with pytest.raises(RuntimeError, match="closed"):
         transport.send_result(small_result(1))
+
+
+def test_in_real_time_a_message_is_held_until_its_modelled_delivery_and_never_much_longer():
+    from types import SimpleNamespace
+
+    from skyseg_edge.transport.session import MAX_HOLD_MS
+
+    now_ns = time.time_ns()
+    sent = SimpleNamespace(sent_wall_ns=now_ns, sent_device_ms=100.0)
+    started = time.monotonic()
+    in_hand_ns = Transport._hold(sent, delivery_ms=150.0, received_wall_ns=now_ns)
+    assert in_hand_ns == now_ns + 50_000_000, "the 50 ms transit after the sender's stamp"
+    assert time.monotonic() - started >= 0.045
+    # A stamp far in the future (a wrong clock, a forged header) is held MAX_HOLD_MS past arrival at most.
+    forged = SimpleNamespace(sent_wall_ns=now_ns + 3_600 * 10**9, sent_device_ms=0.0)
+    arrived_ns = time.time_ns() - round(MAX_HOLD_MS * 1e6) + 20_000_000
+    started = time.monotonic()
+    assert Transport._hold(forged, delivery_ms=5.0, received_wall_ns=arrived_ns) == arrived_ns + round(MAX_HOLD_MS * 1e6)
+    assert time.monotonic() - started < 1.0

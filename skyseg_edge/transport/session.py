@@ -122,10 +122,11 @@ class Transport:
     `follower-<id>`). With a `radio` (the emulated link model), every message is scheduled on
     this node's radio before it goes out and stamped with the device time its transmission
     starts, and every message it decodes is delivered through the same radio (module
-    docstring), on the wall clock too with `realtime`. With `followers` = N, only followers 1..N are members: their liveliness tokens
-    count, and a result or BN-stat sample on a key of another id is rejected (`not_member`)
-    before its payload is copied, as is one larger than `max_payload_bytes[kind]`
-    (`too_large`). Thread-safe; close it (or use it as a context manager).
+    docstring), on the wall clock too with `realtime`. With `followers` = N, only followers
+    1..N are members: their liveliness tokens count, and a result or BN-stat sample on a key of
+    another id is rejected (`not_member`) before its payload is copied, as is one larger than
+    `max_payload_bytes[kind]` (`too_large`). Thread-safe; close it (or use it as a context
+    manager).
     """
 
     def __init__(
