@@ -40,6 +40,7 @@ COMMANDS: dict[str, str] = {
     "eval": "eval",
     "deploy": "deploy",
     "router": "router",
+    "certs": "certs",
 }
 
 

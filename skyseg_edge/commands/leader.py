@@ -70,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
             "fused_hw": list(context.world.setup.fused_hw),
             "confusion": node.confusion.tolist(),
             "config": {**vars(context.config), "device": context.emulation.device.name,
-                       "link": context.emulation.link.name, "pace": str(context.emulation.pace)},
+                       "link": context.emulation.link.name, "pace": str(context.emulation.pace),
+                       "secure": bool(args.secure)},
             **transport.counters.snapshot(),
         }
     try:

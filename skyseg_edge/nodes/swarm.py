@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from skyseg_edge.atomic import write_json_atomic, write_text_atomic
+from skyseg_edge.certs import issue_swarm
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
 from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import Lifeline
@@ -48,6 +49,10 @@ FINISH_GRACE_S = 10.0
 POLL_S = 0.2
 #: The leader's states that mean it is past waiting for its followers.
 FLYING_STATES = ("flying", "done", "failed")
+
+
+#: Where a secure run's identities are issued, in its output folder.
+CERTS_FOLDER = "certs"
 
 
 @dataclass
@@ -105,6 +110,9 @@ class SwarmPlan:
     threads: int | None = None
     #: Under `--pace realtime` the progress bar counts the frames where the host overran.
     realtime: bool = False
+    #: Mutual TLS between the children, with identities issued for this run (`CERTS_FOLDER`).
+    secure: bool = False
+    swarm: str = "skyseg"
 
 
 def _node_command(role: str, args: list[str]) -> list[str]:
@@ -122,7 +130,7 @@ class SwarmLauncher:
     def __init__(self, plan: SwarmPlan):
         self.plan = plan
         self.children: list[Child] = []
-        self.endpoints = LocalSwarmEndpoints()
+        self.endpoints = LocalSwarmEndpoints(secure=plan.secure)
         self.lifeline = Lifeline()
 
     def _start(self, name: str, role: str, args: list[str], share: CpuShare) -> Child:
@@ -143,17 +151,22 @@ class SwarmLauncher:
         """Start the followers, then the leader; returns the leader."""
         plan = self.plan
         shares = spread_processes(plan.followers + 1, plan.cores)
+        security: list[str] = []
+        if plan.secure:  # a fresh CA and identities for every run, in the run folder
+            identities = plan.out_dir / CERTS_FOLDER
+            issue_swarm(identities, swarm=plan.swarm, followers=plan.followers)
+            security = ["--secure", str(identities)]
         for follower_id in range(1, plan.followers + 1):
             report = plan.out_dir / f"follower-{follower_id}.json"
             report.unlink(missing_ok=True)
             self._start(f"follower-{follower_id}", "follower", [
                 "--id", str(follower_id), "--report", str(report),
-                *self.endpoints.arguments(FOLLOWER),
+                *self.endpoints.arguments(FOLLOWER), *security,
                 *plan.shared_args, *plan.follower_args,
             ], shares[follower_id])
         return self._start("leader", "leader", [
             "--frames", str(plan.frames), "--out", str(plan.out_dir),
-            *self.endpoints.arguments(LEADER), "--quiet", *plan.shared_args, *plan.leader_args,
+            *self.endpoints.arguments(LEADER), *security, "--quiet", *plan.shared_args, *plan.leader_args,
         ], shares[0])
 
     def _status(self) -> dict:

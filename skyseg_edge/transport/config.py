@@ -4,7 +4,9 @@ Precedence, lowest first: project defaults < JSON5 config file < environment var
 explicit values (the command line). A setting left `None` here is "not set at this layer".
 
 Project defaults: mode `peer`, listen on `tcp/127.0.0.1:0` (loopback, any free port), gossip
-scouting on, no connect endpoints. Two Zenoh features are forced off whatever the file says,
+scouting on, no connect endpoints. With an identity (`tls`), mutual TLS on every link: the node
+listens on `tls/127.0.0.1:0`, presents its certificate, accepts only peers whose certificate the
+swarm's CA signed, and checks the name of each peer it connects to. Two Zenoh features are forced off whatever the file says,
 unless an environment variable allows them (then the file, or Zenoh's own default, decides):
 - multicast scouting (`SKYSEG_ZENOH_ALLOW_MULTICAST=1`): it would send beyond loopback;
 - shared memory (`SKYSEG_ZENOH_ALLOW_SHM=1`): Zenoh 1.10 enables it by default and then carries
@@ -31,6 +33,8 @@ from collections.abc import Mapping, Sequence
 
 import zenoh
 
+from skyseg_edge.certs import IdentityFiles
+
 ENV_MODE = "SKYSEG_ZENOH_MODE"
 ENV_LISTEN = "SKYSEG_ZENOH_LISTEN"
 ENV_CONNECT = "SKYSEG_ZENOH_CONNECT"
@@ -46,9 +50,9 @@ DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
 LOOPBACK_HOST = "127.0.0.1"
 
 
-def loopback_endpoint(port: int) -> str:
-    """The Zenoh endpoint `tcp/127.0.0.1:<port>`."""
-    return f"tcp/{LOOPBACK_HOST}:{port}"
+def loopback_endpoint(port: int, protocol: str = "tcp") -> str:
+    """The Zenoh endpoint `<protocol>/127.0.0.1:<port>` (`tcp`, or `tls` for a secure swarm)."""
+    return f"{protocol}/{LOOPBACK_HOST}:{port}"
 
 
 def free_loopback_ports(count: int) -> list[int]:
@@ -110,12 +114,18 @@ class ZenohSettings:
     gossip: bool | None = None
     allow_multicast: bool = False
     allow_shared_memory: bool = False
+    #: This node's identity for mutual TLS (`certs.identity_files`); every endpoint is then `tls/`.
+    tls: IdentityFiles | None = None
 
     def __post_init__(self) -> None:
         if self.mode is not None and self.mode not in MODES:
             raise ValueError(f"Zenoh mode must be one of {MODES}, got {self.mode!r}")
         object.__setattr__(self, "listen", _endpoints(self.listen, "listen"))
         object.__setattr__(self, "connect", _endpoints(self.connect, "connect"))
+        if self.tls is not None:
+            for endpoint in (*(self.listen or ()), *(self.connect or ())):
+                if not endpoint.startswith("tls/"):
+                    raise ValueError(f"a secure node's endpoints are tls/..., got {endpoint!r}")
 
     @classmethod
     def from_env(
@@ -164,8 +174,9 @@ class ZenohSettings:
 
         if self.mode is not None or not file_sets("mode"):
             put("mode", self.mode or DEFAULT_MODE)
+        default_listen = DEFAULT_LISTEN if self.tls is None else tuple(e.replace("tcp/", "tls/", 1) for e in DEFAULT_LISTEN)
         if self.listen is not None or not file_sets("listen/endpoints"):
-            put("listen/endpoints", list(self.listen if self.listen is not None else DEFAULT_LISTEN))
+            put("listen/endpoints", list(self.listen if self.listen is not None else default_listen))
         if self.connect is not None:
             put("connect/endpoints", list(self.connect))
         if self.gossip is not None or not file_sets("scouting/gossip/enabled"):
@@ -174,4 +185,11 @@ class ZenohSettings:
             put("scouting/multicast/enabled", False)
         if not self.allow_shared_memory:
             put("transport/shared_memory/enabled", False)
+        if self.tls is not None:
+            ca, key, certificate = (str(path) for path in self.tls)
+            put("transport/link/tls", {
+                "root_ca_certificate": ca, "enable_mtls": True, "verify_name_on_connect": True,
+                "listen_private_key": key, "listen_certificate": certificate,
+                "connect_private_key": key, "connect_certificate": certificate,
+            })
         return config

@@ -4,7 +4,9 @@ Embedded default topology (no router): the leader listens on `tcp/127.0.0.1:7447
 listen on a free loopback port and connect to the leader; gossip scouting tells followers about
 each other, so BN statistics go follower to follower directly. Deployments override endpoints
 with `--listen` / `--connect`, a JSON5 file (`--zenoh-config`) or the SKYSEG_ZENOH_* variables
-(precedence: role defaults < config file < environment < command line).
+(precedence: role defaults < config file < environment < command line). `--secure DIR` gives
+the node its identity from DIR (`certs.identity_files`: its node name picks its key) and makes
+every default endpoint `tls/`.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ import argparse
 import dataclasses
 
 from skyseg_edge.transport.config import ZenohSettings, free_loopback_ports, loopback_endpoint, parse_endpoints
-from skyseg_edge.transport.keys import FOLLOWER, LEADER
+from skyseg_edge.certs import identity_files
+from skyseg_edge.transport.keys import FOLLOWER, LEADER, LEADER_ID, node_name
 
 #: Zenoh's conventional port, on loopback only.
 DEFAULT_LEADER_PORT = 7447
@@ -32,6 +35,9 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--connect", type=_endpoints_argument, help="endpoints to connect to, comma-separated")
     group.add_argument("--zenoh-config", help="a JSON5 Zenoh configuration file")
     group.add_argument("--zenoh-mode", choices=["peer", "client", "router"], help="Zenoh mode (default peer)")
+    group.add_argument("--secure", metavar="DIR",
+                       help="mutual TLS with this node's identity from DIR (`skyseg-edge certs`): every "
+                            "endpoint tls/, only nodes of the swarm's CA admitted (default: plain TCP)")
 
 
 def zenoh_settings(args: argparse.Namespace, role: str) -> ZenohSettings:
@@ -41,9 +47,14 @@ def zenoh_settings(args: argparse.Namespace, role: str) -> ZenohSettings:
     settings = ZenohSettings.from_env().with_overrides(
         mode=args.zenoh_mode, listen=args.listen, connect=args.connect, config_file=args.zenoh_config,
     )
+    protocol = "tcp"
+    if getattr(args, "secure", None):
+        node = node_name(role, getattr(args, "id", LEADER_ID) if role == FOLLOWER else LEADER_ID)
+        settings = dataclasses.replace(settings, tls=identity_files(args.secure, node))
+        protocol = "tls"
     if settings.config_file is not None:
         return settings
-    leader_endpoint = (loopback_endpoint(DEFAULT_LEADER_PORT),)
+    leader_endpoint = (loopback_endpoint(DEFAULT_LEADER_PORT, protocol),)
     if role == LEADER:
         return dataclasses.replace(settings, listen=settings.listen if settings.listen is not None else leader_endpoint)
     return dataclasses.replace(settings, connect=settings.connect if settings.connect is not None else leader_endpoint)
@@ -51,16 +62,18 @@ def zenoh_settings(args: argparse.Namespace, role: str) -> ZenohSettings:
 
 class LocalSwarmEndpoints:
     """The endpoints of a swarm of processes on this machine: the leader listens on a free
-    loopback port, the followers connect to it and listen on any free loopback port."""
+    loopback port, the followers connect to it and listen on any free loopback port (`tls/`
+    endpoints for a secure swarm)."""
 
-    def __init__(self) -> None:
+    def __init__(self, secure: bool = False) -> None:
         self.leader_port = free_loopback_ports(1)[0]
+        self.protocol = "tls" if secure else "tcp"
 
     def arguments(self, role: str) -> list[str]:
         """The `--listen` / `--connect` options of a node of `role`."""
-        leader_endpoint = loopback_endpoint(self.leader_port)
+        leader_endpoint = loopback_endpoint(self.leader_port, self.protocol)
         if role == LEADER:
             return ["--listen", leader_endpoint]
         if role == FOLLOWER:
-            return ["--connect", leader_endpoint, "--listen", loopback_endpoint(0)]
+            return ["--connect", leader_endpoint, "--listen", loopback_endpoint(0, self.protocol)]
         raise ValueError(f"unknown role {role!r}")

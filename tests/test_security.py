@@ -1,0 +1,83 @@
+"""Mutual TLS: a swarm's identities (`skyseg-edge certs`) and a secure swarm that admits no
+outsider, with real processes."""
+
+from __future__ import annotations
+
+import json
+import signal
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from cryptography import x509
+from cryptography.x509.oid import NameOID
+
+from swarm_support import random_weights, skyseg, start, stop_all, wait_for
+from skyseg_edge.certs import identity_files, issue_swarm
+from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
+
+OUTSIDER = str(Path(__file__).with_name("tls_outsider.py"))
+
+
+def common_name(path: Path) -> str:
+    certificate = x509.load_pem_x509_certificate(path.read_bytes())
+    return certificate.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+
+
+def test_certs_issues_a_ca_and_one_identity_per_node_with_private_keys(tmp_path):
+    completed = subprocess.run(skyseg("certs", "--followers", "2", "--out", str(tmp_path),
+                                      "--host", "follower-1=10.77.0.21"), capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 0, completed.stderr
+    for node in ("leader", "follower-1", "follower-2", "router"):
+        files = identity_files(tmp_path, node)
+        assert common_name(files.certificate) == node
+        assert stat.S_IMODE(files.private_key.stat().st_mode) == 0o600
+        issuer = x509.load_pem_x509_certificate(files.certificate.read_bytes()).issuer
+        assert issuer == x509.load_pem_x509_certificate(files.ca_certificate.read_bytes()).subject
+    assert stat.S_IMODE((tmp_path / "ca.key").stat().st_mode) == 0o600
+    names = x509.load_pem_x509_certificate(identity_files(tmp_path, "follower-1").certificate.read_bytes()) \
+        .extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "10.77.0.21" in [str(ip) for ip in names.get_values_for_type(x509.IPAddress)]
+    assert not (tmp_path / "follower-3.pem").exists()
+
+
+@pytest.mark.slow
+def test_a_secure_swarm_admits_no_outsider_and_tells_it_nothing(tmp_path):
+    (tmp_path / "weights").mkdir()
+    leader_weights, follower_weights = random_weights(tmp_path / "weights")
+    issue_swarm(tmp_path / "swarm", swarm="skyseg", followers=2)
+    issue_swarm(tmp_path / "other", swarm="skyseg", followers=2)  # the same names, another CA
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
+    common = ["--followers", "2", "--secure", str(tmp_path / "swarm"), "--leader-weights", str(leader_weights),
+              "--follower-weights", str(follower_weights)]
+    out = tmp_path / "mission"
+    followers = [start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen",
+                              loopback_endpoint(0, "tls"), "--report", str(out / f"follower-{i}.json"), *common),
+                       tmp_path / f"follower-{i}.log") for i in (1, 2)]
+    outsiders = [start([sys.executable, OUTSIDER, "skyseg", endpoint], tmp_path / "plain.log"),
+                 start([sys.executable, OUTSIDER, "skyseg", endpoint, str(tmp_path / "other"), "follower-1"],
+                       tmp_path / "other-ca.log")]
+    leader = start(skyseg("leader", "--frames", "3", "--out", str(out), "--quiet", "--no-pictures",
+                          "--listen", endpoint, *common), tmp_path / "leader.log")
+    processes = [*followers, *outsiders, leader]
+    try:
+        for log in ("plain.log", "other-ca.log"):
+            wait_for(lambda log=log: "ready" in (tmp_path / log).read_text(), 60, f"the outsider of {log}")
+        assert leader.wait(timeout=300) == 0, (tmp_path / "leader.log").read_text()[-3000:]
+        for process in (*followers, *outsiders):
+            process.send_signal(signal.SIGTERM)
+            process.wait(timeout=20)
+    finally:
+        stop_all(processes)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_complete"] == 3 and summary["config"]["secure"] is True
+    assert summary["bytes_per_follower_per_frame"]["result"] == 1_440_000, "the paper's bytes, under TLS too"
+    assert summary["malformed"] == {} and summary["rejected"] == {}, "no outsider's message got in"
+    for i in (1, 2):
+        report = json.loads((out / f"follower-{i}.json").read_text())
+        assert report["malformed"] == {} and report["frames"] == 3
+        assert report["sent"]["by_type"]["bnstats"]["data_bytes"] == 3 * 71_488
+    for log in ("plain.log", "other-ca.log"):
+        assert "received 0" in (tmp_path / log).read_text(), f"the outsider of {log} heard the swarm"
