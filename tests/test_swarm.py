@@ -60,6 +60,7 @@ def test_leader_and_three_followers_fly_frames_with_the_papers_byte_counts(missi
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == TEST_FRAMES and summary["frames_complete"] == TEST_FRAMES
     assert summary["frames_degraded"] == 0 and summary["followers"] == 3
+    assert summary["config"]["secure"] is True, "a swarm is mutually authenticated by default"
     results, bnstats = summary["bytes"]["result"], summary["bytes"]["bnstats"]
     assert results["messages"] == 3 * TEST_FRAMES and results["data_bytes"] == 3 * TEST_FRAMES * 1_440_000
     assert bnstats["messages"] == 6 * TEST_FRAMES and bnstats["data_bytes"] == 6 * TEST_FRAMES * 71_488

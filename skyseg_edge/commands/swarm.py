@@ -23,9 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_size_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("-v", "--verbose", action="store_true", help="the children log every event")
-    parser.add_argument("--secure", action="store_true",
-                        help="mutual TLS between the UAVs, with a fresh CA and identities in OUT/certs "
-                             "(default: plain TCP on loopback; docs/security.md)")
+    parser.add_argument("--insecure", action="store_true",
+                        help="plain TCP between the UAVs (default: mutual TLS, with a fresh CA and identities "
+                             "issued in OUT/certs for the run; docs/security.md)")
     add_node_arguments(parser, zenoh=False)
 
 
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
     plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
                      leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads,
-                     realtime=args.pace is Pace.REALTIME, secure=args.secure, swarm=config.swarm)
+                     realtime=args.pace is Pace.REALTIME, secure=not args.insecure, swarm=config.swarm)
     with StopSignals() as signals:  # from here on SIGINT, SIGTERM and SIGHUP stop the swarm cleanly
         with Progress(len(frames), "preparing scenes", enabled=not args.quiet) as bar:
             for index in frames:
