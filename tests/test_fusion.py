@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
+import torch
 
 from skyseg_edge.fusion import COARSE_SOURCE, Refinement, fuse_refinements
+from skyseg_edge.pipeline import probabilities_and_labels
 
 
 def coarse(height=8, width=12, label=0, probability=0.6):
@@ -54,3 +56,24 @@ def test_bad_boxes_and_methods_are_errors():
         fuse_refinements(labels, probabilities, {0: outside})
     with pytest.raises(ValueError, match="valid: replacement, probability"):
         fuse_refinements(labels, probabilities, {}, "average")
+
+
+def test_a_tie_in_probability_keeps_the_coarse_label():
+    labels, probabilities = coarse(label=1, probability=0.6)
+    refined_probabilities = np.full((4, 6), 0.6, np.float32)
+    refined_probabilities[0, 0] = 0.7
+    refined = Refinement(box=(0, 0, 6, 4), labels=np.full((4, 6), 4, np.int16), probabilities=refined_probabilities)
+    fused = fuse_refinements(labels, probabilities, {0: refined}, "probability")
+    assert fused.labels[0, 0] == 4 and fused.source[0, 0] == 0
+    assert (fused.labels[0:4, 0:6].reshape(-1)[1:] == 1).all()
+    assert (fused.source[0:4, 0:6].reshape(-1)[1:] == COARSE_SOURCE).all()
+
+
+def test_coarse_logits_are_upsampled_bilinearly_then_give_the_label_and_its_probability():
+    logits = torch.from_numpy(np.random.default_rng(2).normal(size=(1, 4, 5, 6)).astype(np.float32))
+    labels, probabilities = probabilities_and_labels(logits, (20, 24))
+    upsampled = torch.nn.functional.interpolate(logits, size=(20, 24), mode="bilinear", align_corners=False)[0]
+    softmax = torch.softmax(upsampled, dim=0)
+    assert labels.shape == (20, 24) and labels.dtype == np.int16 and probabilities.dtype == np.float32
+    assert np.array_equal(labels, softmax.argmax(dim=0).numpy())
+    assert probabilities == pytest.approx(softmax.max(dim=0).values.numpy(), abs=1e-6)

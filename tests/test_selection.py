@@ -13,6 +13,7 @@ from skyseg_edge.selection import (
     token_scores,
     top_k_cells,
 )
+from skyseg_edge.pipeline import assign_cells, selection_rng
 
 #: Stage grids and reduced key grids of SegFormer-B1 at 600x400 (sr 8/4/2/1; heads 1/2/5/8).
 STAGES_600x400 = [((100, 150), (12, 18), 1), ((50, 75), (12, 18), 2), ((25, 38), (12, 19), 5), ((13, 19), (13, 19), 8)]
@@ -165,3 +166,37 @@ def test_every_selector_is_reachable_and_unknown_ones_are_named():
         cell_scores("best", (2, 2))
     with pytest.raises(ValueError, match="attention maps"):
         cell_scores("attention", (2, 2))
+
+
+def test_token_scores_follow_their_formulas():
+    rng = np.random.default_rng(3)
+    attention = rng.random((2, 6, 6)) ** 4  # 2 heads, a 2x3 stage grid, keys unreduced (sr 1)
+    attention /= attention.sum(axis=-1, keepdims=True)
+    collision = -np.log((attention**2).sum(axis=-1)) / np.log(6)
+    assert token_scores(attention, (2, 3), "entropy") == pytest.approx(collision.mean(axis=0).reshape(2, 3))
+    assert token_scores(attention, (2, 3), "peak") == pytest.approx((1 - attention.max(axis=-1)).mean(axis=0).reshape(2, 3))
+    received = attention.mean(axis=(0, 1)).reshape(2, 3)
+    assert token_scores(attention, (2, 3), "received") == pytest.approx(received / received.max())
+
+
+def test_the_default_stage_weights_are_the_papers_weighted_sum():
+    blocks = blocks_for([(0, 0), (0, 1), (1, 0), None])
+    per_stage = [(token_scores(blocks[2 * s], STAGE_HW[s]) + token_scores(blocks[2 * s + 1], STAGE_HW[s])) / 2
+                 for s in range(4)]
+    expected = sum(w * area_pool(m, STAGE_HW[3]) for w, m in zip((0.1, 0.2, 0.3, 0.4), per_stage))
+    assert attention_map(blocks, STAGE_HW) == pytest.approx(expected)
+
+
+def test_the_best_cell_goes_to_the_lowest_follower_id_and_extra_followers_get_none():
+    cells = top_k_cells(np.array([[0.2, 0.9], [0.5, 0.1]]), 3)
+    assignment = assign_cells(cells, [7, 2, 5, 9])
+    assert {fid: (c.row, c.col) for fid, c in assignment.items()} == {2: (0, 1), 5: (1, 0), 7: (0, 0)}
+
+
+def test_random_selection_is_seeded_per_frame():
+    def scores(seed, frame):
+        return cell_scores("random", (2, 2), rng=selection_rng(seed, frame))
+
+    assert np.array_equal(scores(0, 5), scores(0, 5))
+    assert not np.array_equal(scores(0, 5), scores(0, 6))
+    assert not np.array_equal(scores(0, 5), scores(1, 5))
