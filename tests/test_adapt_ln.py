@@ -113,3 +113,17 @@ def test_missing_source_statistics_name_the_layer():
     model, _ = model_and_stats()
     with pytest.raises(ValueError, match="'norm'"):
         adapt_layer_norms(model, {})
+
+
+def test_the_input_is_restandardised_from_the_ema_to_the_source_statistics_with_alpha_0_05():
+    model, stats = model_and_stats()
+    adapt_layer_norms(model, stats)  # the default alpha
+    layer = model.norm
+    with torch.no_grad():
+        tokens = model.embed(shifted_input().flatten(2).transpose(1, 2))
+        mu_src, var_src = stats["norm.mean"], stats["norm.var"]
+        mu_ema = 0.95 * mu_src + 0.05 * tokens[0].mean(dim=0)
+        var_ema = 0.95 * var_src + 0.05 * tokens[0].var(dim=0, unbiased=False)
+        restandardised = (tokens - mu_ema) / torch.sqrt(var_ema + layer.eps) * torch.sqrt(var_src + layer.eps) + mu_src
+        expected = torch.nn.functional.layer_norm(restandardised, (16,), layer.weight, layer.bias, layer.eps)
+        assert torch.allclose(layer(tokens), expected, atol=1e-5)
