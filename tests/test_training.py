@@ -140,3 +140,45 @@ def test_train_command_refuses_an_unknown_role():
     completed = subprocess.run([sys.executable, "-m", "skyseg_edge", "train", "pilot"], capture_output=True, text=True)
     assert completed.returncode == 2
     assert "invalid choice: 'pilot'" in completed.stderr and "follower-segformer" in completed.stderr
+
+
+def _markdown_rows(text: str, header_start: str) -> list[list[str]]:
+    """The body rows of the first Markdown table whose header row starts with `header_start`."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header_start))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip().strip("*`") for cell in line.strip("|").split("|")])
+    return rows
+
+
+def test_the_shipped_checkpoints_are_what_docs_training_says():
+    from pathlib import Path
+
+    from skyseg_edge.commands.train import ROLE_DEFAULTS
+    from skyseg_edge.models import DEFAULT_WEIGHTS
+
+    text = (Path(__file__).parents[1] / "docs" / "training.md").read_text()
+    roles = ("leader", "follower", "follower-segformer")
+    checkpoints = {role: load_checkpoint(DEFAULT_WEIGHTS[role]) for role in roles}
+    # The validation table: one column per role, classes then mIoU.
+    for row in _markdown_rows(text, "| class | leader SegFormer-B1"):
+        for role, value in zip(roles, row[1:]):
+            summary = checkpoints[role].training
+            measured = summary["val_miou"] if row[0] == "mIoU" else summary["val_iou_per_class"][row[0]]
+            assert measured == float(value), (role, row[0])
+    # Steps and training time of each role, and the defaults `train all` uses.
+    for role, steps, seconds in _markdown_rows(text, "| role | steps | training time"):
+        summary = checkpoints[role].training
+        assert summary["steps"] == int(steps) and round(summary["train_time_s"]) == int(seconds.split()[0])
+        defaults = dataclasses.replace(TrainConfig(role=role), **ROLE_DEFAULTS[role])
+        assert defaults.steps == int(steps) and summary["config"]["lr"] == defaults.lr
+    assert {role: TrainConfig(role=role, **ROLE_DEFAULTS[role]).lr for role in roles} == {
+        "leader": 6e-4, "follower": 1e-3, "follower-segformer": 6e-4}
+    # File sizes in MB.
+    for role, _, file, _ in _markdown_rows(text, "| role | model | file"):
+        name, size = file.split(" (")
+        assert DEFAULT_WEIGHTS[role].name == name.strip("`")
+        assert f"{DEFAULT_WEIGHTS[role].stat().st_size / 1e6:.1f} MB)" == size
