@@ -151,3 +151,10 @@ def test_quick_eval_prints_markdown_and_writes_the_figure(quick_run):
     assert "### Claims" in stdout
     figure = out.with_suffix(".png")
     assert figure.is_file() and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_token_score_comparison_refuses_the_test_split():
+    completed = subprocess.run([sys.executable, "-m", "skyseg_edge", "eval", "--token-scores", "--split", "test"],
+                               capture_output=True, text=True, timeout=120)
+    assert completed.returncode != 0
+    assert "validation split" in completed.stderr and "Traceback" not in completed.stderr

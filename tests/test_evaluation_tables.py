@@ -183,3 +183,14 @@ def test_figure_is_one_png_with_a_panel_per_table(tmp_path):
 def test_git_commit_is_a_hash_or_none():
     commit = git_commit()
     assert commit is None or (len(commit) == 40 and int(commit, 16) >= 0)
+
+
+def test_each_frame_and_weather_costs_the_forward_passes_docs_evaluation_counts():
+    runs = runs_of(TABLES)
+    swarm_runs = [run for run in runs if isinstance(run, SwarmRun)]
+    follower_passes = {role: sum(run.followers for run in swarm_runs if run.follower_role == role)
+                       for role in ("follower", "follower-segformer")}
+    assert follower_passes == {"follower": 16, "follower-segformer": 3}
+    assert len({leader_stream_key(run) for run in swarm_runs}) == 3
+    assert sorted(run.role for run in runs if isinstance(run, SingleUavRun)) == ["follower", "follower-segformer"]
+    assert 3 + sum(follower_passes.values()) + 2 == 24  # the "x 24" of the page's sizes table
