@@ -317,3 +317,12 @@ def test_runner_actions_parse():
                                                                      ["leader=--frames 2"])
     down = parser.parse_args(["deploy", "netns", "down", "--run-dir", "x"])
     assert (down.netns_action, down.run_dir) == ("down", "x")
+
+
+def test_dockerfile_user_health_timing_default_command_and_checkpoint_check():
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    assert "useradd --system --uid 10001 --create-home skyseg" in dockerfile
+    assert "mkdir /results && chown skyseg /results" in dockerfile
+    assert re.search(r"^HEALTHCHECK --interval=30s .*--start-period=60s", dockerfile, re.M)
+    assert re.search(r'^CMD \["--help"\]$', dockerfile, re.M)
+    assert "shipped checkpoints missing" in dockerfile and "(w['leader'], w['follower'])" in dockerfile

@@ -97,3 +97,11 @@ def test_the_rules_catch_a_forbidden_arrow(tmp_path):
     source.write_text("def f():\n    from skyseg_edge.cli import build_parser\n    import zenoh\n"
                       "    from skyseg_edge import evaluation\n")
     assert {"skyseg_edge.cli", "zenoh", "skyseg_edge.evaluation"} <= imports_of(source)
+
+
+def test_the_data_code_imports_numpy_opencv_and_the_standard_library_only():
+    import sys
+
+    third_party = {name.split(".")[0] for path in (PACKAGE / "data").rglob("*.py") for name in imports_of(path)}
+    third_party -= set(sys.stdlib_module_names) | {"skyseg_edge"}
+    assert third_party <= {"numpy", "cv2"}, third_party
