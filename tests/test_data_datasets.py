@@ -199,7 +199,7 @@ def test_synthetic_scenes_are_generated_lazily_and_match_the_generator():
 
 
 @pytest.mark.parametrize(
-    "spec", ["synthetic:x", "synthetic:1:2:3", "synthetic:-1", "kitti:/data", "sdd:", "floodnet"]
+    "spec", ["synthetic:x", "synthetic:1:2:3", "synthetic:-1", "synthetic:0:1000001", "kitti:/data", "sdd:", "floodnet"]
 )
 def test_bad_specs_say_what_is_accepted(spec):
     with pytest.raises(DatasetError, match="synthetic"):
@@ -237,3 +237,9 @@ def test_palette_label_png_keeps_class_indices(tmp_path):
         assert np.array_equal(np.array(im), labels)
         assert im.getpalette()[:30] == colors[:10].ravel().tolist()
     assert read_image_header(tmp_path / "l.png").palette
+
+
+def test_the_real_data_sets_get_their_nominal_geo_reference():
+    assert (SDD_NOMINAL_GEO.origin_lat_deg, SDD_NOMINAL_GEO.origin_lon_deg, SDD_NOMINAL_GEO.gsd_m) == (47.07, 15.44, 0.01)
+    assert (FLOODNET_NOMINAL_GEO.origin_lat_deg, FLOODNET_NOMINAL_GEO.origin_lon_deg,
+            FLOODNET_NOMINAL_GEO.gsd_m) == (29.76, -95.37, 0.015)
