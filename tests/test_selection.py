@@ -200,3 +200,17 @@ def test_random_selection_is_seeded_per_frame():
     assert np.array_equal(scores(0, 5), scores(0, 5))
     assert not np.array_equal(scores(0, 5), scores(0, 6))
     assert not np.array_equal(scores(0, 5), scores(1, 5))
+
+
+def test_the_command_line_choices_are_the_registries_keys_but_the_oracle():
+    import argparse
+
+    from skyseg_edge.config import add_mission_arguments
+    from skyseg_edge.fusion import FUSION_METHODS
+
+    parser = argparse.ArgumentParser()
+    add_mission_arguments(parser)
+    choices = {action.dest: list(action.choices) for action in parser._actions if action.choices is not None}
+    assert choices["selector"] == [name for name in SELECTORS if name != "oracle"]
+    assert choices["fusion"] == list(FUSION_METHODS) == ["replacement", "probability"]
+    assert parser.parse_args([]).fusion == "probability" and parser.parse_args([]).selector == "attention"
