@@ -326,3 +326,8 @@ def test_dockerfile_user_health_timing_default_command_and_checkpoint_check():
     assert re.search(r"^HEALTHCHECK --interval=30s .*--start-period=60s", dockerfile, re.M)
     assert re.search(r'^CMD \["--help"\]$', dockerfile, re.M)
     assert "shipped checkpoints missing" in dockerfile and "(w['leader'], w['follower'])" in dockerfile
+
+
+def test_the_compose_leader_waits_120_s_for_its_followers_and_flies_20_frames(compose):
+    args = build_parser().parse_args(list(compose.service("leader").command))
+    assert (args.wait_s, args.frames, args.followers) == (120.0, 20, 3)
