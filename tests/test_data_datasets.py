@@ -243,3 +243,15 @@ def test_the_real_data_sets_get_their_nominal_geo_reference():
     assert (SDD_NOMINAL_GEO.origin_lat_deg, SDD_NOMINAL_GEO.origin_lon_deg, SDD_NOMINAL_GEO.gsd_m) == (47.07, 15.44, 0.01)
     assert (FLOODNET_NOMINAL_GEO.origin_lat_deg, FLOODNET_NOMINAL_GEO.origin_lon_deg,
             FLOODNET_NOMINAL_GEO.gsd_m) == (29.76, -95.37, 0.015)
+
+
+def test_sdd_holds_out_10_percent_each_for_val_and_test_at_least_one_from_3_images_on():
+    from skyseg_edge.data.datasets import _holdout_slices
+
+    def sizes(n):
+        return {split: len(range(n)[part]) for split, part in _holdout_slices(n).items()}
+
+    assert sizes(400) == {"train": 320, "val": 40, "test": 40}
+    assert sizes(3) == {"train": 1, "val": 1, "test": 1}
+    assert sizes(2) == {"train": 2, "val": 0, "test": 0}
+    assert list(range(400)[_holdout_slices(400)["test"]]) == list(range(360, 400))
