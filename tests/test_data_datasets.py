@@ -199,7 +199,7 @@ def test_synthetic_scenes_are_generated_lazily_and_match_the_generator():
 
 
 @pytest.mark.parametrize(
-    "spec", ["synthetic:x", "synthetic:1:2:3", "synthetic:-1", "kitti:/data", "sdd:", "floodnet"]
+    "spec", ["synthetic:x", "synthetic:1:2:3", "synthetic:-1", "synthetic:0:1000001", "kitti:/data", "sdd:", "floodnet"]
 )
 def test_bad_specs_say_what_is_accepted(spec):
     with pytest.raises(DatasetError, match="synthetic"):
@@ -237,3 +237,21 @@ def test_palette_label_png_keeps_class_indices(tmp_path):
         assert np.array_equal(np.array(im), labels)
         assert im.getpalette()[:30] == colors[:10].ravel().tolist()
     assert read_image_header(tmp_path / "l.png").palette
+
+
+def test_the_real_data_sets_get_their_nominal_geo_reference():
+    assert (SDD_NOMINAL_GEO.origin_lat_deg, SDD_NOMINAL_GEO.origin_lon_deg, SDD_NOMINAL_GEO.gsd_m) == (47.07, 15.44, 0.01)
+    assert (FLOODNET_NOMINAL_GEO.origin_lat_deg, FLOODNET_NOMINAL_GEO.origin_lon_deg,
+            FLOODNET_NOMINAL_GEO.gsd_m) == (29.76, -95.37, 0.015)
+
+
+def test_sdd_holds_out_10_percent_each_for_val_and_test_at_least_one_from_3_images_on():
+    from skyseg_edge.data.datasets import _holdout_slices
+
+    def sizes(n):
+        return {split: len(range(n)[part]) for split, part in _holdout_slices(n).items()}
+
+    assert sizes(400) == {"train": 320, "val": 40, "test": 40}
+    assert sizes(3) == {"train": 1, "val": 1, "test": 1}
+    assert sizes(2) == {"train": 2, "val": 0, "test": 0}
+    assert list(range(400)[_holdout_slices(400)["test"]]) == list(range(360, 400))
