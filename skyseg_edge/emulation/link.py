@@ -1,7 +1,7 @@
 """Radio link profiles and the per-message link model (DESIGN section 7).
 
-A `LinkProfile` is data: goodput rate, one-way latency, jitter, per-fragment loss and how the
-channel is shared. `LinkModel` turns one message (source, destination, size, send device time)
+A `LinkProfile` is data: goodput rate, one-way latency, jitter, per-fragment loss, whole-message
+drop and how the channel is shared. `LinkModel` turns one message (source, destination, size, send device time)
 into a `Transfer` with its device-clock delivery time:
 
     start    = max(send, busy-until of every transmitter the message needs)
@@ -20,6 +20,11 @@ it gets through, so the number of retransmissions of a message of n fragments is
 (n, 1 - loss). Retransmissions and jitter come from a seeded random stream per directed link, so a
 link's schedule depends only on the seed and the messages on that link, not on other links or on
 the process that computes it.
+
+Drop is the unreliable case: the sender decides (`drops`, from a second seeded stream per directed
+link) that a message is lost whole. A dropped message still occupies the transmitters for its
+airtime (`schedule(..., dropped=True)`), but its retransmissions come from the drop stream and it
+has no delivery, so the link's own stream stays the same at both ends: the receiver never sees it.
 
 The model's only state is a busy-until per transmitter, the last delivery per link and the random
 stream per link. It is FIFO in the order `schedule` is called: callers schedule messages in the
@@ -59,6 +64,7 @@ class LinkProfile:
     latency_ms: one-way delay added after the last bit is sent.
     jitter_ms: delay varies uniformly in [latency - jitter, latency + jitter]; at most latency.
     loss: probability that one fragment is lost and resent, in [0, 1).
+    drop: probability that a whole message is lost on the link (never delivered), in [0, 1].
     sharing: how the channel is shared between links.
     source: where the figures come from.
     """
@@ -68,6 +74,7 @@ class LinkProfile:
     latency_ms: float = 0.0
     jitter_ms: float = 0.0
     loss: float = 0.0
+    drop: float = 0.0
     sharing: Sharing = Sharing.RADIO
     fragment_bytes: int = DEFAULT_FRAGMENT_BYTES
     source: str = ""
@@ -84,6 +91,8 @@ class LinkProfile:
             )
         if not 0 <= self.loss < 1:
             raise ValueError(f"link {self.name!r}: loss must be in [0, 1), got {self.loss}")
+        if not 0 <= self.drop <= 1:
+            raise ValueError(f"link {self.name!r}: drop must be in [0, 1], got {self.drop}")
         if self.fragment_bytes < 1:
             raise ValueError(f"link {self.name!r}: fragment size must be >= 1 byte, got {self.fragment_bytes}")
 
@@ -141,7 +150,7 @@ LINK_PROFILES: dict[str, LinkProfile] = {
 
 DEFAULT_LINK = "ideal"
 
-_CUSTOM_KEYS = ("rate", "latency", "jitter", "loss", "shared", "fragment")
+_CUSTOM_KEYS = ("rate", "latency", "jitter", "loss", "drop", "shared", "fragment")
 _RATE_UNITS_BIT_S = {"bit": 1.0, "kbit": 1e3, "mbit": 1e6, "gbit": 1e9}
 _TIME_UNITS_MS = {"us": 1e-3, "ms": 1.0, "s": 1e3}
 _SHARED_VALUES = {"yes": Sharing.RADIO, "no": Sharing.LINK, "swarm": Sharing.SWARM}
@@ -156,12 +165,12 @@ def _parse_quantity(text: str, units: dict[str, float], what: str) -> float:
     return float(match.group(1)) * units[unit]
 
 
-def _parse_loss(text: str) -> float:
+def _parse_loss(text: str, what: str = "loss") -> float:
     value = text.strip()
     try:
         return float(value[:-1]) / 100 if value.endswith("%") else float(value)
     except ValueError:
-        raise ValueError(f"bad loss {text!r}: expected a fraction such as 0.01 or a percentage such as 1%") from None
+        raise ValueError(f"bad {what} {text!r}: expected a fraction such as 0.01 or a percentage such as 1%") from None
 
 
 def parse_link_profile(text: str) -> LinkProfile:
@@ -170,7 +179,8 @@ def parse_link_profile(text: str) -> LinkProfile:
     Custom: comma-separated `key=value`, optionally after a profile name whose values they replace,
     e.g. `rate=24mbit,latency=2ms,jitter=1ms,loss=0.01,shared=yes` or `wifi-a2a,loss=1%`.
     Keys: rate (bit, kbit, mbit, gbit per second; required without a base profile), latency and
-    jitter (us, ms, s), loss (fraction or percent), shared (yes: half-duplex radio per node, the
+    jitter (us, ms, s), loss (fraction or percent, per fragment, resent), drop (fraction or percent,
+    per message, lost whole), shared (yes: half-duplex radio per node, the
     default; no: independent links; swarm: one channel for the swarm), fragment (bytes).
     """
     parts = [part.strip() for part in text.split(",")]
@@ -207,6 +217,8 @@ def parse_link_profile(text: str) -> LinkProfile:
         fields["jitter_ms"] = _parse_quantity(values["jitter"], _TIME_UNITS_MS, "jitter")
     if "loss" in values:
         fields["loss"] = _parse_loss(values["loss"])
+    if "drop" in values:
+        fields["drop"] = _parse_loss(values["drop"], "drop")
     if "shared" in values:
         fields["sharing"] = _SHARED_VALUES[values["shared"].lower()]
     if "fragment" in values:
@@ -232,6 +244,8 @@ class Transfer:
     end_ms: float
     delivery_ms: float
     retransmitted_fragments: int
+    #: Lost whole on the link: it took its airtime but is never delivered (`delivery_ms` is inf).
+    dropped: bool = False
 
     @property
     def queueing_ms(self) -> float:
@@ -242,6 +256,10 @@ class Transfer:
     def transit_ms(self) -> float:
         """From send to delivery: queueing, airtime, latency and jitter."""
         return self.delivery_ms - self.send_ms
+
+
+#: Tells a link's drop stream from its jitter and loss stream.
+_DROP_STREAM = 1
 
 
 def _stable_id(name: str) -> int:
@@ -268,6 +286,7 @@ class LinkModel:
         self._busy_until_ms: dict[tuple[str, ...], float] = {}
         self._last_delivery_ms: dict[tuple[str, str], float] = {}
         self._rngs: dict[tuple[str, str], np.random.Generator] = {}
+        self._drop_rngs: dict[tuple[str, str], np.random.Generator] = {}
 
     def _transmitters(self, src: str, dst: str) -> tuple[tuple[str, ...], ...]:
         if self.profile.sharing is Sharing.LINK:
@@ -282,6 +301,19 @@ class LinkModel:
             self._rngs[key] = np.random.default_rng([self.seed, _stable_id(src), _stable_id(dst)])
         return self._rngs[key]
 
+    def drops(self, src: str, dst: str) -> bool:
+        """Whether the next message the sender puts on `src -> dst` is lost whole: one draw from
+        that link's drop stream (seeded like the link's own, separate from it), none at drop 0."""
+        if self.profile.drop == 0:
+            return False
+        return bool(self._drop_rng(src, dst).random() < self.profile.drop)
+
+    def _drop_rng(self, src: str, dst: str) -> np.random.Generator:
+        key = (src, dst)
+        if key not in self._drop_rngs:
+            self._drop_rngs[key] = np.random.default_rng([self.seed, _stable_id(src), _stable_id(dst), _DROP_STREAM])
+        return self._drop_rngs[key]
+
     def _retransmitted_fragments(self, rng: np.random.Generator, fragments: int) -> int:
         if self.profile.loss == 0 or fragments == 0:
             return 0
@@ -294,19 +326,29 @@ class LinkModel:
         return profile.latency_ms + float(rng.uniform(-profile.jitter_ms, profile.jitter_ms))
 
     def schedule(
-        self, src: str, dst: str, nbytes: int, send_ms: float, not_before_ms: float | None = None
+        self,
+        src: str,
+        dst: str,
+        nbytes: int,
+        send_ms: float,
+        not_before_ms: float | None = None,
+        *,
+        dropped: bool = False,
     ) -> Transfer:
         """Schedule one message of `nbytes` sent at device time `send_ms`; return its `Transfer`.
 
         `not_before_ms`: the message cannot start earlier, e.g. because the sending process's own
         model found its radio busy until then (that process's `Transfer.start_ms`).
+        `dropped`: the sender drew that the message is lost whole (`drops`): it keeps the
+        transmitters busy for its airtime, draws its retransmissions from the drop stream, and
+        is never delivered (the link's last delivery and its own stream are left as they were).
         """
         if src == dst:
             raise ValueError(f"a link needs two different nodes, got {src!r} -> {dst!r}")
         if nbytes < 0:
             raise ValueError(f"message size must be >= 0 bytes, got {nbytes}")
         profile = self.profile
-        rng = self._rng(src, dst)
+        rng = self._drop_rng(src, dst) if dropped else self._rng(src, dst)
         fragments = math.ceil(nbytes / profile.fragment_bytes)
         retransmitted = self._retransmitted_fragments(rng, fragments)
         resent_bytes = retransmitted * nbytes / fragments if fragments else 0.0
@@ -319,8 +361,11 @@ class LinkModel:
             for key in transmitters:
                 self._busy_until_ms[key] = end_ms
         link = (src, dst)
-        delivery_ms = max(end_ms + self._delay_ms(rng), self._last_delivery_ms.get(link, -math.inf))
-        self._last_delivery_ms[link] = delivery_ms
+        if dropped:
+            delivery_ms = math.inf
+        else:
+            delivery_ms = max(end_ms + self._delay_ms(rng), self._last_delivery_ms.get(link, -math.inf))
+            self._last_delivery_ms[link] = delivery_ms
         return Transfer(
             src=src,
             dst=dst,
@@ -331,4 +376,5 @@ class LinkModel:
             end_ms=end_ms,
             delivery_ms=delivery_ms,
             retransmitted_fragments=retransmitted,
+            dropped=dropped,
         )

@@ -47,8 +47,9 @@ from skyseg_edge.protocol import (
 )
 from skyseg_edge.transport import keys
 from skyseg_edge.transport.config import ZenohSettings
-from skyseg_edge.transport.counters import RECEIVED, SENT, ByteCounters
+from skyseg_edge.transport.counters import RECEIVED, SENT
 from skyseg_edge.transport.inbox import Delivery, Received
+from skyseg_edge.transport.link_loss import CountersWithLinkLoss
 from skyseg_edge.transport.liveliness import AliveNodes
 
 log = logging.getLogger(__name__)
@@ -121,7 +122,7 @@ class Transport:
         self.role = role
         self.node_id = node_id
         self.node_name = node_name or keys.node_name(role, node_id)
-        self.counters = ByteCounters()
+        self.counters = CountersWithLinkLoss()
         self.radio = radio
         self._alive = AliveNodes((role, node_id), self.counters)
         self._lock = threading.Lock()
@@ -211,10 +212,17 @@ class Transport:
         return True
 
     def _send(self, key: str, message: Message, *, receiver: str, sent_device_ms: float) -> int:
+        dropped = False
         if self.radio is not None:
             size = encoded_size(message, swarm=self.swarm, sender=self.node_name)
-            sent_device_ms = self.radio.send(receiver, size, sent_device_ms)
+            transfer = self.radio.transmit(receiver, size, sent_device_ms)
+            sent_device_ms, dropped = transfer.start_ms, transfer.dropped
         payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms)
+        if dropped:  # the link lost it whole (--link ...,drop=P): radio time taken, nothing put
+            self.counters.record_lost(message.MSG_TYPE, sender=self.node_name, receiver=receiver,
+                                      data_bytes=message.data_bytes, payload_bytes=len(payload))
+            log.info("the link dropped a %s to %s (frame %d)", message.MSG_TYPE, receiver, message.frame_id)
+            return len(payload)
         self._put(key, payload)
         self.counters.record(
             SENT,
