@@ -3,7 +3,9 @@
 Suites: volume, latency, scaling, overhead, transport, models, algorithms, and `all` (these seven, the
 runtime's, in that order); kernel (the link model against a tbf-shaped veth pair, root), calibration
 (the device model against the paper), flops (rewrites the stored FLOP table), resolution,
-corruptions, bn_normalisation. Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
+corruptions, bn_normalisation; the fault suites chaos (process kills, stops and restarts and a
+lossy link during a mission), soak (resident memory over a long mission) and fuzz (mutated
+messages from an outsider on the swarm's keys). Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
 PNG plots beside it, its swarm runs under bench/results/runs/TIMESTAMP/, and prints Markdown
 tables. Exit status 1 if a suite failed or a figure that must be exact was not.
 
@@ -25,14 +27,17 @@ from bench import (
     algorithms,
     bn_normalisation,
     calibration,
+    chaos,
     corruptions,
     flops,
+    fuzz,
     kernel,
     latency,
     models,
     overhead,
     resolution,
     scaling,
+    soak,
     transport,
     volume,
 )
@@ -41,7 +46,8 @@ from bench.harness import RESULTS_DIR, BenchError, Options, run_suite
 #: What `all` runs: the runtime's suites, in this order.
 ALL = tuple(suite.NAME for suite in (volume, latency, scaling, overhead, transport, models, algorithms))
 SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms, kernel,
-                                          calibration, flops, resolution, corruptions, bn_normalisation)}
+                                          calibration, flops, resolution, corruptions, bn_normalisation, chaos, soak,
+                                          fuzz)}
 
 
 def follower_counts(text: str) -> tuple[int, ...]:

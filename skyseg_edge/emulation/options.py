@@ -55,7 +55,7 @@ def add_emulation_arguments(parser: argparse.ArgumentParser) -> None:
         default=parse_link_profile(DEFAULT_LINK),
         metavar="PROFILE",
         help=(
-            f"radio link: {', '.join(LINK_PROFILES)}, or e.g. rate=24mbit,latency=2ms,jitter=1ms,loss=0.01,shared=yes "
+            f"radio link: {', '.join(LINK_PROFILES)}, or e.g. rate=24mbit,latency=2ms,jitter=1ms,loss=0.01,drop=0,shared=yes "
             f"(default {DEFAULT_LINK})"
         ),
     )
