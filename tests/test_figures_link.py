@@ -224,9 +224,9 @@ def test_profile_errors_say_exactly_what_is_wrong(fields, message):
     ("rate=1mbit,", "empty link profile or empty item in 'rate=1mbit,'"),
     ("wifi-5g", "unknown link profile 'wifi-5g'; known: ideal, wifi-a2g-300m, wifi-a2a, or key=value items"),
     ("rate=1mbit,speed=3", "bad link item 'speed=3' in 'rate=1mbit,speed=3': expected key=value with key one of "
-                           "rate, latency, jitter, loss, shared, fragment"),
+                           "rate, latency, jitter, loss, drop, shared, fragment"),
     ("rate=1mbit,latency", "bad link item 'latency' in 'rate=1mbit,latency': expected key=value with key one of "
-                           "rate, latency, jitter, loss, shared, fragment"),
+                           "rate, latency, jitter, loss, drop, shared, fragment"),
     ("rate=1mbit,rate=2mbit", "link item 'rate' given twice in 'rate=1mbit,rate=2mbit'"),
     ("latency=2ms", "custom link 'latency=2ms' needs a rate, e.g. rate=24mbit"),
     ("rate=1mbit,shared=maybe", "bad shared 'maybe': expected one of yes, no, swarm"),
