@@ -47,9 +47,7 @@ LEADER_WAIT_S = 60
 MISSION_LIMIT_S, QUICK_MISSION_LIMIT_S = 1500, 420
 FOLLOWER_FAULTS = ("follower_sigkill", "follower_sigstop", "follower_restart")
 POLL_S = 0.2
-#: Exit codes of a node the bench sent SIGTERM: 0 once its handler is installed, -SIGTERM if it
-#: was still loading (a process killed by the default action, as any would be).
-_STOPPED = (0, -signal.SIGTERM)
+_STOPPED = nodes.STOPPED_EXITS
 
 
 class _Swarm:

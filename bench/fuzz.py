@@ -129,7 +129,7 @@ def measure(options: Options) -> dict:
         for node in every:
             node.close_log()
     for name, code in stop_codes.items():
-        if code not in (0, -15):
+        if code not in nodes.STOPPED_EXITS:
             crashes.append({"node": name, "exit": code, "after_s": None, "exceptions": [], "log": "stopped by the bench"})
     time.sleep(0.5)
     left = nodes.kill_left_behind(str(out))

@@ -179,7 +179,9 @@ class Mutator:
             ("gps_poles", dict(box_gps=((90.0, -180.0), (90.0, 180.0), (-90.0, 180.0), (-90.0, -180.0)))),
             ("gps_tiny", dict(box_gps=tuple((lat + 1e-9 * i, lon) for i, (lat, lon) in enumerate(base.box_gps)))),
             ("capture_one_pixel", dict(capture_hw=(1, 1))),
-            ("capture_max", dict(capture_hw=(4096, 4096))),
+            # Far larger than asked for, yet within the decoder's limit (4096x4096, which is not
+            # sent: a follower's model at that size would need minutes and gigabytes here).
+            ("capture_large", dict(capture_hw=(1200, 1600))),
             ("capture_thin", dict(capture_hw=(4096, 1))),
             ("deadline_zero", dict(deadline_device_ms=0.0)),
             ("deadline_huge", dict(deadline_device_ms=1e300)),

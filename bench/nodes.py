@@ -143,6 +143,12 @@ class NodeProcess:
         return code is not None and code != 0 and not self.expected_exit
 
 
+#: Exit codes of a node the bench sent SIGTERM: 0 once its handler is installed, -SIGTERM if it
+#: was still loading (killed by the default action), 128 + SIGTERM where the command line
+#: reports the signal in its exit code.
+STOPPED_EXITS = (0, -signal.SIGTERM, 128 + signal.SIGTERM)
+
+
 def rss_kib(pid: int) -> int | None:
     """Resident memory of `pid` (VmRSS of /proc/PID/status) in KiB; None if it is gone."""
     try:
@@ -184,14 +190,17 @@ def kill_left_behind(text: str) -> list[tuple[int, str]]:
 
 
 def crash_lines(log_path: Path) -> list[str]:
-    """The exception line ending each Python traceback in a node's log ('KeyError: ...')."""
+    """How a node's log says it failed: the exception line ending each Python traceback
+    ('KeyError: ...'), and every one-line `error: ...` the command line ends a failure with."""
     try:
         lines = log_path.read_text(errors="replace").splitlines()
     except OSError:
         return []
     found, in_traceback = [], False
     for line in lines:
-        if line.startswith("Traceback (most recent call last)"):
+        if line.startswith("error: "):
+            found.append(line.strip()[:300])
+        elif line.startswith("Traceback (most recent call last)"):
             in_traceback = True
         elif in_traceback and line and not line.startswith((" ", "\t")) and not line.startswith("During handling"):
             found.append(line.strip()[:300])

@@ -33,8 +33,10 @@ def test_crash_lines_find_the_exception_of_every_traceback(tmp_path):
     log = tmp_path / "node.log"
     log.write_text("starting\nTraceback (most recent call last):\n  File \"x.py\", line 1, in <module>\n"
                    "    f()\nValueError: expected non-negative integer\nagain\n"
-                   "Traceback (most recent call last):\n  File \"y.py\", line 2\nKeyError: 'capture_wall_ms'\n")
-    assert nodes.crash_lines(log) == ["ValueError: expected non-negative integer", "KeyError: 'capture_wall_ms'"]
+                   "Traceback (most recent call last):\n  File \"y.py\", line 2\nKeyError: 'capture_wall_ms'\n"
+                   "error: IndexError: scene 9 out of range (run with -v for the traceback)\n")
+    assert nodes.crash_lines(log) == ["ValueError: expected non-negative integer", "KeyError: 'capture_wall_ms'",
+                                      "error: IndexError: scene 9 out of range (run with -v for the traceback)"]
     assert nodes.crash_lines(tmp_path / "missing.log") == []
 
 
@@ -93,7 +95,7 @@ def test_the_fuzzer_mutates_real_messages_and_most_still_decode(inputs):
 def test_the_fuzzer_covers_fields_header_and_bytes(inputs):
     names = {name for kind in KINDS for name, _ in inputs[kind]}
     for expected in ("patch.scene_out_of_range", "patch.box_outside", "patch.participants_strangers",
-                     "patch.frame_far_future", "patch.capture_max", "result.small.no_timings",
+                     "patch.frame_far_future", "patch.capture_large", "result.small.no_timings",
                      "result.small.shape_transposed", "result.small.frame_next", "bnstats.channels_fewer",
                      "bnstats.means_inf", "bnstats.frame_future"):
         assert expected in names, expected
