@@ -39,7 +39,7 @@ SWARM = "skyseg"
 DEADLINE_MS = 8000
 PEER_WAIT_MS = 3000
 #: A follower that crashed more often than this is not started again.
-MAX_RESTARTS = 25
+MAX_RESTARTS = 10
 MISSION_LIMIT_S, QUICK_MISSION_LIMIT_S = 1500, 400
 POLL_S = 0.2
 KINDS = ("patch", "result", "bnstats")
