@@ -6,11 +6,14 @@ captures, the smallest the runtime's `--camera` offers). Every second the bench 
 /proc/PID/status of the launcher and of each node it started (found by their command lines,
 which name the run folder), with how many frames were written then.
 
-Figures: frames flown and lost, RSS per node at warm-up (the median of the samples taken while
-frames WARMUP..WARMUP+4 were being flown; WARMUP is a tenth of the mission, at least 10 frames)
-and at the end (the median of the last five samples before the leader finished), growth % in
-between, the peak, and processes left behind. Must hold: no frame lost, nothing left behind,
-and in the full run a growth below 5% for every node.
+Figures: frames flown and lost, RSS per node at warm-up and at the end, growth % in between, the
+trend, the peak, and processes left behind. A node's RSS swings by about 15% within each frame
+(the models' activations come and go), so both ends are medians over a window of frames: at
+warm-up the samples taken while frames WARMUP..WARMUP+W were flown, at the end those of the last
+W frames (WARMUP and W a tenth of the mission, at least 10 and 5 frames). The trend is the
+least-squares slope of RSS over frames after warm-up, in MiB per 100 frames. Must hold: no frame
+lost, nothing left behind, and in the full run a growth below 5% for every node (the launcher's
+own process is measured and shown, not checked).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ FRAMES, QUICK_FRAMES = 500, 30
 FOLLOWERS = 2
 SAMPLE_S = 1.0
 GROWTH_LIMIT_PCT = 5.0
-WINDOW = 5
+
 MISSION_LIMIT_S, QUICK_MISSION_LIMIT_S = 5400, 400
 _FOLLOWER = re.compile(r" follower .*--id (\d+)")
 
@@ -51,6 +54,10 @@ def warmup_frames(frames: int) -> int:
     return max(10, frames // 10)
 
 
+def window_frames(frames: int) -> int:
+    return max(5, frames // 10)
+
+
 def _sample(out: Path) -> dict[str, int]:
     rss = {}
     for pid, cmdline in nodes.processes_mentioning(str(out)):
@@ -63,21 +70,24 @@ def _sample(out: Path) -> dict[str, int]:
 
 def memory_figures(samples: list[dict], frames: int) -> dict[str, dict]:
     """Per node: RSS (KiB) at warm-up and at the end, growth %, peak (module docstring)."""
-    warm = warmup_frames(frames)
+    warm, window = warmup_frames(frames), window_frames(frames)
     figures = {}
     names = sorted({name for sample in samples for name in sample["rss_kib"]})
     for name in names:
         series = [(s["frames"], s["rss_kib"][name]) for s in samples if name in s["rss_kib"]]
-        at_warmup = [kib for done, kib in series if warm <= done < warm + WINDOW]
-        flying = [kib for done, kib in series if done < frames]
-        end = flying[-WINDOW:]
+        at_warmup = [kib for done, kib in series if warm <= done < warm + window]
+        end = [kib for done, kib in series if frames - window <= done < frames]
+        after = [(done, kib) for done, kib in series if warm <= done < frames]
         if not at_warmup or not end:
-            figures[name] = {"warmup_kib": None, "end_kib": None, "growth_pct": None,
+            figures[name] = {"warmup_kib": None, "end_kib": None, "growth_pct": None, "trend_mib_per_100_frames": None,
                              "peak_kib": max((kib for _, kib in series), default=None)}
             continue
         warm_kib, end_kib = statistics.median(at_warmup), statistics.median(end)
+        slope = statistics.linear_regression([d for d, _ in after], [k for _, k in after]).slope \
+            if len({d for d, _ in after}) > 1 else 0.0
         figures[name] = {"warmup_kib": int(warm_kib), "end_kib": int(end_kib),
                          "growth_pct": round(100 * (end_kib - warm_kib) / warm_kib, 2),
+                         "trend_mib_per_100_frames": round(slope * 100 / 1024, 2),
                          "peak_kib": max(kib for _, kib in series)}
     return figures
 
@@ -129,6 +139,7 @@ def measure(options: Options) -> dict:
         "camera": nodes.CAMERA,
         "scene_hw": list(nodes.SCENE_HW),
         "warmup_frames": warmup_frames(frames),
+        "window_frames": window_frames(frames),
         "frames_flown": len(records),
         "frames_lost": frames - len({r["scene_index"] for r in records}),
         "frames_degraded": sum(r["degraded"] for r in records),
@@ -159,17 +170,19 @@ def markdown(result: dict) -> str:
     rows = []
     for name, f in result["memory"].items():
         if f["warmup_kib"] is None:
-            rows.append([name, "-", "-", "-", f"{(f['peak_kib'] or 0) / 1024:.1f}"])
+            rows.append([name, "-", "-", "-", "-", f"{(f['peak_kib'] or 0) / 1024:.1f}"])
             continue
         rows.append([name, f"{f['warmup_kib'] / 1024:.1f}", f"{f['end_kib'] / 1024:.1f}",
-                     f"{f['growth_pct']:+.2f}%", f"{f['peak_kib'] / 1024:.1f}"])
+                     f"{f['growth_pct']:+.2f}%", f"{f['trend_mib_per_100_frames']:+.2f}", f"{f['peak_kib'] / 1024:.1f}"])
     verdict = "all checks passed" if not result["checks_failed"] else "FAILED: " + ", ".join(result["checks_failed"])
     return "\n\n".join([
         f"L-{result['followers']}F, {result['frames_planned']} frames, {result['camera']} captures over "
-        f"{result['scene_hw'][1]}x{result['scene_hw'][0]} scenes; warm-up {result['warmup_frames']} frames; "
+        f"{result['scene_hw'][1]}x{result['scene_hw'][0]} scenes; warm-up {result['warmup_frames']} frames, "
+        f"windows of {result['window_frames']} frames; "
         f"{result['wall_s']} s. Frames flown {result['frames_flown']}, lost {result['frames_lost']}, degraded "
         f"{result['frames_degraded']}; processes left behind {result['processes_left_behind']}. {verdict}.",
-        markdown_table(["process", "RSS at warm-up MiB", "RSS at end MiB", "growth", "peak MiB"], rows),
+        markdown_table(["process", "RSS at warm-up MiB", "RSS at end MiB", "growth", "trend MiB / 100 frames",
+                        "peak MiB"], rows),
     ])
 
 

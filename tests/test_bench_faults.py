@@ -41,13 +41,15 @@ def test_crash_lines_find_the_exception_of_every_traceback(tmp_path):
 
 
 def test_memory_growth_is_taken_between_the_warm_up_and_the_end():
-    frames = 100  # warm-up at frame 10
-    samples = [{"frames": done, "rss_kib": {"leader": 1000 + (50 if done >= 10 else 0) + done}}
+    frames = 100  # warm-up at frame 10, windows of 10 frames
+    samples = [{"frames": done, "rss_kib": {"leader": 1000 + (50 if done >= 10 else 0) + 2 * done}}
                for done in range(0, frames + 1)]
     figures = soak.memory_figures(samples, frames)["leader"]
-    assert figures["warmup_kib"] == 1062  # median of frames 10..14
-    assert figures["end_kib"] == 1147  # median of the last five samples before frame 100
-    assert figures["growth_pct"] == pytest.approx(100 * 85 / 1062, abs=0.01)
+    assert figures["warmup_kib"] == 1079  # median of frames 10..19: 1050 + 2 * 14.5
+    assert figures["end_kib"] == 1239  # median of frames 90..99
+    assert figures["growth_pct"] == pytest.approx(100 * 160 / 1079, abs=0.01)
+    assert figures["trend_mib_per_100_frames"] == pytest.approx(200 / 1024, abs=0.01)
+    assert figures["peak_kib"] == 1250
     assert soak.memory_figures([{"frames": 3, "rss_kib": {"leader": 5}}], frames)["leader"]["growth_pct"] is None
 
 
