@@ -28,6 +28,7 @@ def record(frame, arrived, *, degraded=None, late=0, stages=None):
         "degraded": (not all(arrived)) if degraded is None else degraded,
         "cells": cells,
         "stages": stages or {"e2e": {"wall_ms": 10.0, "device_ms": 20.0}},
+        "overrun_stages": [name for name, times in (stages or {}).items() if times["wall_ms"] > times["device_ms"]],
         "late_results": late,
     }
 
@@ -265,3 +266,16 @@ def test_frame_log_makes_nested_folders_and_reuses_an_existing_one(tmp_path):
     again.add({"frame": 0})
     again.close()
     assert (nested / "frames.jsonl").read_text() == '{"frame": 0}\n'
+
+
+def test_overruns_count_frames_and_stages_and_the_wall_clocks_lag():
+    slow = {"leader_inference": {"wall_ms": 500.0, "device_ms": 374.0},
+            "follower_inference/follower-1": {"wall_ms": 300.0, "device_ms": 172.0},
+            "follower_inference/follower-2": {"wall_ms": 100.0, "device_ms": 172.0},
+            "e2e": {"wall_ms": 900.0, "device_ms": 600.0}}
+    fast = {"e2e": {"wall_ms": 550.0, "device_ms": 600.0}}
+    overruns = summarise([record(0, [True], stages=slow), record(1, [True], stages=fast)],
+                         leader_counters(requests=2, results=2))["overruns"]
+    assert overruns["frames"] == 1
+    assert overruns["per_stage"] == {"e2e": 1, "follower_inference": 1, "leader_inference": 1}
+    assert overruns["wall_behind_device_ms"] == 250.0, "300 ms behind, then 50 ms made up"

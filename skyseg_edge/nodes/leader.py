@@ -9,17 +9,23 @@ Per frame t (DESIGN section 1):
    write the frame record and picture.
 
 Every captured frame gets a fused output. Results of an older frame are counted late and
-dropped; malformed messages are counted and dropped; a follower that vanishes (liveliness) gets
-no more cells, one that comes back gets cells again.
+dropped; messages that fail the codec's or the mission's checks (`nodes/admission.py`) are
+counted with their reason and dropped. Only the swarm's followers 1..N count (the Transport
+ignores other ids). A follower that vanishes (liveliness) gets no more cells, one that comes
+back gets cells again. A follower that is alive but missed a frame's deadline is silent: it gets
+no cells, so it costs one deadline and not one per frame, until it answers (its late result
+arrives) or `SILENT_PROBE_FRAMES` frames have passed, when it is given a cell again.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import queue
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,19 +34,32 @@ from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
 from skyseg_edge.metrics import confusion_matrix, mean_iou
 from skyseg_edge.nodes import stages
+from skyseg_edge.nodes.admission import check_result
 from skyseg_edge.nodes.pictures import PictureWriter, frame_picture
 from skyseg_edge.nodes.records import FrameLog, counter_delta, counter_totals
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.pipeline import LeaderModel, SelectionConfig, assign_cells, fuse_frame, leader_step, selection_rng
 from skyseg_edge.progress import Progress
 from skyseg_edge.protocol import PatchRequest, RefinementResult
-from skyseg_edge.transport import FOLLOWER, Delivery, LivelinessEvent, Transport
+from skyseg_edge.transport import FOLLOWER, Delivery, Inbox, LivelinessEvent, Transport
 from skyseg_edge.transport.keys import node_name
 
 log = logging.getLogger(__name__)
 
-INBOX_CAPACITY = 256
 POLL_S = 0.02
+#: Frames a silent follower goes without cells before it is given one again.
+SILENT_PROBE_FRAMES = 5
+
+
+@dataclass
+class Collected:
+    """What one frame's wait brought: the results in time (by follower), late results, the
+    followers that answered (in time or not), and whether the wait ran to the deadline."""
+
+    arrivals: dict[int, Delivery] = field(default_factory=dict)
+    late: int = 0
+    answered: set[int] = field(default_factory=set)
+    past_deadline: bool = False
 
 
 class LeaderNode:
@@ -59,8 +78,10 @@ class LeaderNode:
         self.deadline_s = deadline_ms / 1000.0
         self.out_dir = out_dir
         self.show_progress = show_progress
-        self.inbox: queue.Queue = queue.Queue(maxsize=INBOX_CAPACITY)
+        self.inbox = Inbox()
         self.alive: set[int] = set()
+        #: Followers alive but silent: follower id -> the frame since which it gets no cells.
+        self.silent: dict[int, int] = {}
         self.log = FrameLog(out_dir)
         self.pictures = PictureWriter() if pictures and out_dir is not None else None
         self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
@@ -79,11 +100,21 @@ class LeaderNode:
         if isinstance(item, LivelinessEvent):
             if item.role == FOLLOWER:
                 (self.alive.add if item.joined else self.alive.discard)(item.node_id)
+                self.silent.pop(item.node_id, None)
                 if item.joined:
                     self.transport.prepare_publishers([item.node_id])
                 log.info("follower %d %s", item.node_id, "joined" if item.joined else "left")
             return item
         return item
+
+    def _flying(self, frame_id: int) -> list[int]:
+        """The followers given cells in frame `frame_id`: the alive ones but the silent, each
+        silent one again once `SILENT_PROBE_FRAMES` frames have passed."""
+        for follower_id, since in list(self.silent.items()):
+            if frame_id - since >= SILENT_PROBE_FRAMES:
+                del self.silent[follower_id]
+                log.info("follower %d has been silent since frame %d: giving it a cell again", follower_id, since)
+        return sorted(self.alive - set(self.silent))
 
     def write_status(self, state: str, reason: str | None = None) -> None:
         """`status.json` in the output folder, for whoever watches the mission (the swarm
@@ -104,7 +135,7 @@ class LeaderNode:
             if isinstance(item, LivelinessEvent):
                 self.write_status("waiting")
             elif item is not None:
-                self.transport.decode(item, num_classes=self.model.num_classes)  # counted, then dropped
+                self._decode_result(item, frame_id=-1)
         if len(self.alive) < self.followers_expected:
             log.warning("%d of %d followers alive after %.0f s; flying with those",
                         len(self.alive), self.followers_expected, timeout_s)
@@ -112,11 +143,33 @@ class LeaderNode:
 
     # -- one frame -----------------------------------------------------------------------
 
-    def _collect(self, frame_id: int, assignment: dict, stop: threading.Event) -> tuple[dict[int, Delivery], int]:
-        """Refinements of this frame until all arrived, their followers left, or the deadline."""
-        pending = set(assignment)
-        arrivals: dict[int, Delivery] = {}
+    def _decode_result(self, item, frame_id: int) -> Delivery | None:
+        """A result checked against frame `frame_id`; a silent follower that sent it answers again."""
+        delivery = self.transport.decode(item, num_classes=self.model.num_classes,
+                                         admit=functools.partial(check_result, world=self.world, frame_id=frame_id))
+        if delivery is not None and self.silent.pop(delivery.message.follower_id, None) is not None:
+            log.info("follower %d answers again", delivery.message.follower_id)
+        return delivery
+
+    def _take_between_frames(self, frame_id: int) -> int:
+        """What arrived since the last frame's wait: liveliness applied, results (late, of
+        earlier frames) counted; the number of late results."""
         late = 0
+        while (item := self._take(0)) is not None:
+            if not isinstance(item, LivelinessEvent) and self._decode_result(item, frame_id - 1) is not None:
+                late += 1
+        return late
+
+    def _collect(self, frame_id: int, assignment: dict, deadline_device_ms: float,
+                 stop: threading.Event) -> Collected:
+        """Refinements of this frame until all arrived, their followers left, or the deadline.
+
+        The deadline is judged on the device clock (a result the radio delivers after
+        `deadline_device_ms` is late, however early it reached this host), and on the wall clock
+        as the safety net (`deadline_ms` after the wait began).
+        """
+        pending = set(assignment)
+        collected = Collected()
         deadline = time.monotonic() + self.deadline_s
         while pending and not stop.is_set() and time.monotonic() < deadline:
             item = self._take(POLL_S)
@@ -126,22 +179,30 @@ class LeaderNode:
                 if not item.joined and item.node_id in pending:
                     pending.discard(item.node_id)
                 continue
-            delivery = self.transport.decode(item, num_classes=self.model.num_classes)
+            delivery = self._decode_result(item, frame_id)
             if delivery is None:
                 continue
             result: RefinementResult = delivery.message
             cell = assignment.get(result.follower_id)
             if result.frame_id != frame_id or result.follower_id not in pending:
-                late += 1
+                collected.late += 1
                 log.info("dropped a late result of frame %d from follower %d", result.frame_id, result.follower_id)
                 continue
             if result.patch != (cell.row, cell.col):
                 log.warning("follower %d answered patch %s, asked %s; dropped",
                             result.follower_id, result.patch, (cell.row, cell.col))
                 continue
-            arrivals[result.follower_id] = delivery
             pending.discard(result.follower_id)
-        return arrivals, late
+            collected.answered.add(result.follower_id)
+            if delivery.delivery_device_ms > deadline_device_ms:
+                collected.late += 1
+                collected.past_deadline = True
+                log.info("follower %d's result of frame %d is delivered %.0f ms past the deadline (device clock)",
+                         result.follower_id, frame_id, delivery.delivery_device_ms - deadline_device_ms)
+                continue
+            collected.arrivals[result.follower_id] = delivery
+        collected.past_deadline |= bool(pending - collected.answered) and not stop.is_set()
+        return collected
 
     def run_frame(self, frame_id: int, stop: threading.Event) -> dict:
         index = self.config.first_scene + frame_id
@@ -153,19 +214,24 @@ class LeaderNode:
 
         with self.clock.stage(stages.LEADER_CAPTURE, times, device_ms=stages.CAPTURE_DEVICE_MS):
             image = self.world.leader_image(index)
-        live = sorted(self.alive)
+        late = self._take_between_frames(frame_id)
+        alive = sorted(self.alive)
+        live = self._flying(frame_id)
         output = leader_step(self.model, image, fused_hw=setup.fused_hw, grid=setup.grid,
                              k=min(len(live), setup.grid[0] * setup.grid[1]), selection=self.selection,
                              rng=selection_rng(self.config.seed, frame_id))
+        # The upsampling is inside the forward pass on the device: paced before it, so that under
+        # --pace realtime the pass's device time covers both.
+        upsample = self.clock.advance(output.timings_ms["upsample_ms"], device_ms=stages.INCLUDED_IN_INFERENCE_MS)
         times.add(stages.LEADER_INFERENCE, self.clock.compute(self.model.checkpoint.model_name, image.shape[:2],
                                                               output.timings_ms["leader_inference_ms"]))
-        times.add(stages.UPSAMPLE, self.clock.advance(output.timings_ms["upsample_ms"],
-                                                      device_ms=stages.INCLUDED_IN_INFERENCE_MS))
+        times.add(stages.UPSAMPLE, upsample)
         times.add(stages.SELECTION, self.clock.advance(output.timings_ms["selection_ms"]))
 
         assignment = assign_cells(output.cells, live)
         cells = self.world.cells(index)
         geo = self.world.scene(index).geo
+        deadline_device_ms = self.clock.now_ms() + self.deadline_s * 1000.0
         with self.clock.stage(stages.REQUEST_SEND, times):
             for follower_id, cell in assignment.items():
                 box = cells[cell.index(setup.grid)]
@@ -173,21 +239,32 @@ class LeaderNode:
                     frame_id=frame_id, follower_id=follower_id, scene_index=index, patch=(cell.row, cell.col),
                     grid=setup.grid, box=(box.x0, box.y0, box.x1, box.y1), box_gps=box.to_gps(geo),
                     capture_hw=setup.follower_hw,
-                    deadline_device_ms=self.clock.now_ms() + self.deadline_s * 1000.0,
+                    deadline_device_ms=deadline_device_ms,
                     participants=tuple(sorted(assignment)),
                 )
                 self.transport.send_patch_request(request, sent_device_ms=self.clock.now_ms())
 
         wait_started = time.perf_counter()
-        arrivals, late = self._collect(frame_id, assignment, stop)
+        collected = self._collect(frame_id, assignment, deadline_device_ms, stop)
+        arrivals = collected.arrivals
+        late += collected.late
+        for follower_id in set(assignment) - collected.answered:
+            if follower_id in self.alive:
+                self.silent[follower_id] = frame_id
+                log.warning("follower %d missed the deadline of frame %d: no cells until it answers",
+                            follower_id, frame_id)
         wait_wall_ms = (time.perf_counter() - wait_started) * 1000.0
-        wait_device_ms = self.clock.receive(max((a.delivery_device_ms for a in arrivals.values()), default=0.0))
+        # On the device clock the leader waited for the last result in time, or to the deadline.
+        waited_until_ms = max((a.delivery_device_ms for a in arrivals.values()), default=0.0)
+        wait_device_ms = self.clock.receive(deadline_device_ms if collected.past_deadline else waited_until_ms)
         times.add(stages.RESULT_WAIT, StageTime(wait_wall_ms, wait_device_ms))
         for follower_id, arrival in sorted(arrivals.items()):
             follower = node_name(FOLLOWER, follower_id)
-            timings = arrival.message.timings_ms
+            timings = arrival.message.timings_ms  # optional: a stage the follower did not time is left out
             for stage in stages.FOLLOWER_STAGES:
-                times.add(f"{stage}/{follower}", StageTime(timings[f"{stage}_wall_ms"], timings[f"{stage}_device_ms"]))
+                wall_ms, device_ms = timings.get(f"{stage}_wall_ms"), timings.get(f"{stage}_device_ms")
+                if wall_ms is not None and device_ms is not None:
+                    times.add(f"{stage}/{follower}", StageTime(wall_ms, device_ms))
             times.add(f"{stages.RESULT_TRANSIT}/{follower}", StageTime(arrival.wall_transit_ms, arrival.device_transit_ms))
 
         with self.clock.stage(stages.FUSION, times):
@@ -207,7 +284,8 @@ class LeaderNode:
             "frame": frame_id,
             "scene_index": index,
             "degraded": degraded,
-            "followers_alive": live,
+            "followers_alive": alive,
+            "followers_flying": live,
             "cells": [{"follower": fid, "row": c.row, "col": c.col, "score": round(c.score, 6),
                        "arrived": fid in arrivals} for fid, c in assignment.items()],
             "stages": times.to_dict(),
@@ -247,8 +325,10 @@ class LeaderNode:
                     if stop.is_set():
                         break
                     record = self.run_frame(frame_id, stop)
+                    overruns = sum(1 for r in self.log.records if r["overrun_stages"])
                     bar.update(1, mIoU=record["miou"], followers=len(record["followers_alive"]),
-                               degraded=sum(r["degraded"] for r in self.log.records))
+                               degraded=sum(r["degraded"] for r in self.log.records),
+                               **({"overruns": overruns} if overruns else {}))
         finally:
             if self.pictures is not None:
                 self.pictures.close()

@@ -14,12 +14,17 @@ end a `summary.json` built from the records and the byte counters of every node:
   `by_link`; the frame records' `leader_bytes` (what each frame added) sum to it;
 - `latency_ms`: per stage and `e2e`, `p50` / `p95` on the wall clock and `device_p50` /
   `device_p95` on the device clock;
+- `overruns`: frames where the host took longer than the device would have, overruns per stage,
+  and how far the wall clock fell behind the device clock (`overrun_statistics`);
+- `malformed` ({key kind: n}) and `rejected` ({key kind: {reason: n}}): every node's rejected
+  messages, added up (reasons in `nodes/admission.py` and `transport/counters.py`);
 - `fused_shape`, and `miou` (percent, over the confusion of all frames) when there is ground truth.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from collections import defaultdict
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -29,6 +34,8 @@ import numpy as np
 from skyseg_edge.metrics import iou_per_class, mean_iou
 
 MESSAGE_TYPES = ("patch_request", "result", "bnstats")
+#: The frame records' file in a mission's output folder.
+FRAME_LOG = "frames.jsonl"
 
 
 def percentiles(values: Iterable[float]) -> dict[str, float]:
@@ -54,6 +61,23 @@ def stage_statistics(records: list[dict]) -> dict[str, dict[str, float]]:
     return statistics
 
 
+def overrun_statistics(records: list[dict]) -> dict:
+    """How far the host fell behind the emulated devices: `frames` with any overrun, the count of
+    overruns per stage (per-follower stages pooled by their prefix), and `wall_behind_device_ms`,
+    the frames' end-to-end wall time minus their device time, summed (under `--pace realtime`,
+    how far the wall clock ends up behind the device clock; 0 when the host kept up)."""
+    per_stage: dict[str, int] = defaultdict(int)
+    for record in records:
+        for name in record["overrun_stages"]:
+            per_stage[name.split("/")[0]] += 1
+    behind_ms = sum(r["stages"]["e2e"]["wall_ms"] - r["stages"]["e2e"]["device_ms"] for r in records if "e2e" in r["stages"])
+    return {
+        "frames": sum(1 for r in records if r["overrun_stages"]),
+        "per_stage": dict(sorted(per_stage.items())),
+        "wall_behind_device_ms": round(max(0.0, behind_ms), 3),
+    }
+
+
 def merge_bytes(reports: Iterable[Mapping], direction: str) -> dict[str, dict[str, int]]:
     """Sum the `<direction>.by_type` tallies (direction `sent` or `received`) of several nodes'
     counter snapshots."""
@@ -64,6 +88,16 @@ def merge_bytes(reports: Iterable[Mapping], direction: str) -> dict[str, dict[st
                 for field in total[kind]:
                     total[kind][field] += int(tally[field])
     return total
+
+
+def merge_rejections(reports: Iterable[Mapping]) -> dict[str, dict[str, int]]:
+    """Sum the `rejected` counts ({key kind: {reason: n}}) of several nodes' counter snapshots."""
+    total: dict[str, dict[str, int]] = {}
+    for report in reports:
+        for kind, reasons in report.get("rejected", {}).items():
+            for reason, count in reasons.items():
+                total.setdefault(kind, {})[reason] = total.get(kind, {}).get(reason, 0) + int(count)
+    return {kind: dict(sorted(reasons.items())) for kind, reasons in sorted(total.items())}
 
 
 def counter_totals(snapshot: Mapping) -> dict[str, dict[str, dict[str, dict[str, int]]]]:
@@ -117,6 +151,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
             "bnstats": sent["bnstats"]["data_bytes"] // participations if participations else 0,
         },
         "latency_ms": stage_statistics(records),
+        "overruns": overrun_statistics(records),
         "fused_shape": list(fused_hw),
         "late_results": sum(r["late_results"] for r in records),
         "malformed": dict(leader_counters.get("malformed", {})),
@@ -124,6 +159,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
     for counters in follower_counters:
         for kind, count in counters.get("malformed", {}).items():
             summary["malformed"][kind] = summary["malformed"].get(kind, 0) + count
+    summary["rejected"] = merge_rejections([leader_counters, *follower_counters])
     if confusion is not None and confusion.sum() > 0:
         summary["miou"] = round(100 * mean_iou(confusion), 2)
         summary["iou_per_class"] = {
@@ -136,22 +172,65 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
 
 
 class FrameLog:
-    """Appends frame records to `frames.jsonl` (if `out_dir`) and keeps them for the summary."""
+    """Appends frame records to `frames.jsonl` (if `out_dir`) and keeps them for the summary.
+
+    The file is an append-only log that others read while it grows: each record is one line,
+    written with a single `os.write` of the whole line (JSON, then a newline) on a file opened
+    with O_APPEND, so a reader never sees half of a line in the middle of the file. Only a crash
+    in the middle of a write can leave an unfinished last line (one without its newline);
+    `read_frame_records` skips it and `trim_frame_log` removes it.
+    """
 
     def __init__(self, out_dir: Path | None):
         self.records: list[dict] = []
-        self._file = None
+        self._fd: int | None = None
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
-            self._file = open(out_dir / "frames.jsonl", "w", encoding="utf-8")
+            self._fd = os.open(out_dir / FRAME_LOG, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o644)
 
     def add(self, record: dict) -> None:
         self.records.append(record)
-        if self._file is not None:
-            self._file.write(json.dumps(record) + "\n")
-            self._file.flush()
+        if self._fd is not None:
+            line = memoryview((json.dumps(record) + "\n").encode("utf-8"))
+            while line:  # a regular file takes the whole line at once; loop in case it does not
+                line = line[os.write(self._fd, line):]
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def read_frame_records(path: Path) -> list[dict]:
+    """The records of a `frames.jsonl` that may still be growing (none if it does not exist).
+
+    Every whole line (one that ends with a newline) is a record; an unfinished last line is a
+    record being written and is skipped. A whole line that is not JSON raises ValueError: the
+    log is append-only with whole lines, so that is a damaged file, not a write in progress.
+    """
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    whole, _, _unfinished = data.rpartition(b"\n")
+    records = []
+    for number, line in enumerate(whole.split(b"\n") if whole else [], start=1):
+        try:
+            records.append(json.loads(line))
+        except ValueError:
+            raise ValueError(f"{path}: line {number} is not a JSON record") from None
+    return records
+
+
+def trim_frame_log(path: Path) -> bool:
+    """Cut an unfinished last line (a writer that died mid-write) off `frames.jsonl`, so that
+    the file holds whole lines only; whether there was one. Call it once no process writes."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return False
+    if not data or data.endswith(b"\n"):
+        return False
+    with open(path, "r+b") as file:
+        file.truncate(data.rfind(b"\n") + 1)
+    return True

@@ -19,6 +19,13 @@ The emulated radio (`radio=`) is applied here on both sides, so the nodes never 
 outgoing message is scheduled on this node's radio in `_send` and stamped with the device time
 its transmission starts; every message `decode` accepts is scheduled on the receiving side in the
 order the node takes it, and comes back as a `Delivery` with its device-clock delivery time.
+
+In real time (`realtime=True`, the nodes' `--pace realtime`) the radio exists on the wall clock
+too: the wall stamp of an outgoing message is when its transmission starts (now plus its wait for
+this node's radio), and `decode` holds each message until that stamp plus its modelled transit
+(at most `MAX_HOLD_MS` past its arrival), so a node has it in hand when the radio would have
+delivered it. (On links the kernel shapes, netns or containers, the nodes fly `--link ideal`: a
+modelled transit of zero, nothing held twice.)
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Mapping
 
 import zenoh
 
@@ -62,6 +69,18 @@ _MESSAGE_CLASS_OF_KIND: dict[str, type[Message]] = {
 }
 #: Key kinds whose payloads are large (multi-fragment): they must never be dropped under load.
 _LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS})
+#: Largest payload accepted on a key kind unless the node sets its mission's own bound: a
+#: request is a few hundred bytes; results and BN statistics are bounded by the codec's limits.
+DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024}
+#: How long `claim` asks between two looks for another holder of this node's id.
+_CLAIM_POLL_S = 0.25
+#: In real time, the longest a message is held past its arrival (its transit and its sender's
+#: queueing are far shorter on every profile): a wrong wall stamp can stall a node no longer.
+MAX_HOLD_MS = 10_000.0
+
+
+class NodeIdTaken(RuntimeError):
+    """Another live process of the swarm already holds this node's role and id."""
 
 
 def _open_session(settings: ZenohSettings) -> zenoh.Session:
@@ -104,7 +123,10 @@ class Transport:
     `follower-<id>`). With a `radio` (the emulated link model), every message is scheduled on
     this node's radio before it goes out and stamped with the device time its transmission
     starts, and every message it decodes is delivered through the same radio (module
-    docstring). Thread-safe; close it (or use it as a context manager).
+    docstring), on the wall clock too with `realtime`. With `followers` = N, only followers 1..N are members: their liveliness tokens
+    count, and a result or BN-stat sample on a key of another id is rejected (`not_member`)
+    before its payload is copied, as is one larger than `max_payload_bytes[kind]`
+    (`too_large`). Thread-safe; close it (or use it as a context manager).
     """
 
     def __init__(
@@ -116,6 +138,9 @@ class Transport:
         node_id: int,
         node_name: str | None = None,
         radio: Radio | None = None,
+        followers: int | None = None,
+        max_payload_bytes: Mapping[str, int] | None = None,
+        realtime: bool = False,
     ) -> None:
         self._alive_key = keys.alive_key(swarm, role, node_id)  # validates all three
         self.swarm = swarm
@@ -124,7 +149,10 @@ class Transport:
         self.node_name = node_name or keys.node_name(role, node_id)
         self.counters = CountersWithLinkLoss()
         self.radio = radio
-        self._alive = AliveNodes((role, node_id), self.counters)
+        self.realtime = realtime
+        self.members = None if followers is None else frozenset(range(1, followers + 1))
+        self.max_payload_bytes = {**DEFAULT_MAX_PAYLOAD_BYTES, **(max_payload_bytes or {})}
+        self._alive = AliveNodes((role, node_id), self.counters, self.members)
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
@@ -142,6 +170,30 @@ class Transport:
             raise
 
     # -- lifecycle -----------------------------------------------------------------------
+
+    def claim(self, wait_s: float) -> None:
+        """Look for `wait_s` seconds whether another live process holds this node's liveliness
+        token (same swarm, role and id); raise `NodeIdTaken` if one does.
+
+        A killed process's token is gone within milliseconds (its connection closes); one whose
+        host vanished stays until its Zenoh lease ends (10 s by default), so a restart on a new
+        host may need to wait that long.
+        """
+        deadline = time.monotonic() + wait_s
+        while True:
+            holders = [reply for reply in self._session.liveliness().get(self._alive_key, timeout=_CLAIM_POLL_S)
+                       if reply.ok is not None]
+            if holders:
+                raise NodeIdTaken(f"{self.node_name} of swarm {self.swarm!r} is already flying: another process "
+                                  f"holds its liveliness token {self._alive_key}; stop it or choose another id "
+                                  f"(a vanished host's token expires with its Zenoh lease, 10 s by default)")
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(_CLAIM_POLL_S)
+
+    def limit_payloads(self, max_payload_bytes: Mapping[str, int]) -> None:
+        """Refuse payloads larger than these per key kind from now on (`too_large`)."""
+        self.max_payload_bytes = {**self.max_payload_bytes, **max_payload_bytes}
 
     def announce(self) -> None:
         """Declare this node's liveliness token. Call it after subscribing, so a peer that sees
@@ -212,12 +264,17 @@ class Transport:
         return True
 
     def _send(self, key: str, message: Message, *, receiver: str, sent_device_ms: float) -> int:
+        sent_wall_ns = time.time_ns()
         dropped = False
         if self.radio is not None:
             size = encoded_size(message, swarm=self.swarm, sender=self.node_name)
             transfer = self.radio.transmit(receiver, size, sent_device_ms)
-            sent_device_ms, dropped = transfer.start_ms, transfer.dropped
-        payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms)
+            start_ms, dropped = transfer.start_ms, transfer.dropped
+            if self.realtime:  # its transmission starts once this node's radio is free
+                sent_wall_ns += round((start_ms - sent_device_ms) * 1e6)
+            sent_device_ms = start_ms
+        payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms,
+                         sent_wall_ns=sent_wall_ns)
         if dropped:  # the link lost it whole (--link ...,drop=P): radio time taken, nothing put
             self.counters.record_lost(message.MSG_TYPE, sender=self.node_name, receiver=receiver,
                                       data_bytes=message.data_bytes, payload_bytes=len(payload))
@@ -279,10 +336,12 @@ class Transport:
         bn_fingerprint: str | None = None,
         bn_channels: int | None = None,
         max_hw: tuple[int, int] = DEFAULT_MAX_HW,
+        admit: Callable[[Message], None] | None = None,
     ) -> Delivery | None:
         """The checked message of `received` (see `protocol.decode` for the checks), counted as
-        received and delivered through this node's radio; None, counted as malformed and
-        logged, if it is invalid."""
+        received and delivered through this node's radio; None, counted as malformed with its
+        reason and logged, if it is invalid or `admit(message)` raises `DecodeError` (the node's
+        checks against its mission)."""
         parsed = keys.parse_key(received.key)
         try:
             envelope = decode(
@@ -294,9 +353,11 @@ class Transport:
                 max_hw=max_hw,
             )
             _check_addressing(parsed, envelope)
+            if admit is not None:
+                admit(envelope.message)
         except DecodeError as error:
-            self.counters.record_malformed(parsed.kind)
-            log.warning("dropped a malformed %s on %s: %s", parsed.kind, received.key, error)
+            self.counters.record_malformed(parsed.kind, error.reason)
+            log.warning("dropped a malformed %s on %s (%s): %s", parsed.kind, received.key, error.reason, error)
             return None
         message = envelope.message
         self.counters.record(
@@ -309,9 +370,23 @@ class Transport:
             payload_bytes=envelope.payload_bytes,
         )
         delivery_ms = envelope.sent_device_ms
+        in_hand_ns = received.received_wall_ns
         if self.radio is not None:
             delivery_ms = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms).delivery_ms
-        return Delivery(envelope, received.received_wall_ns, delivery_ms)
+            if self.realtime:
+                in_hand_ns = self._hold(envelope, delivery_ms, received.received_wall_ns)
+        return Delivery(envelope, in_hand_ns, delivery_ms)
+
+    @staticmethod
+    def _hold(envelope: Envelope, delivery_ms: float, received_wall_ns: int) -> int:
+        """Sleep until the radio delivers the message on the wall clock (module docstring);
+        the wall time it is in hand."""
+        transit_ns = round((delivery_ms - envelope.sent_device_ms) * 1e6)
+        due_ns = min(envelope.sent_wall_ns + transit_ns, received_wall_ns + round(MAX_HOLD_MS * 1e6))
+        wait_ns = due_ns - time.time_ns()
+        if wait_ns > 0:
+            time.sleep(wait_ns / 1e9)
+        return max(received_wall_ns, due_ns)
 
     def _subscribe(self, key_expr: str, kind: str, inbox: queue.Queue) -> None:
         callback = functools.partial(self._on_sample, kind, inbox)
@@ -324,11 +399,23 @@ class Transport:
         received_wall_ns = time.time_ns()
         key = str(sample.key_expr)
         try:
-            if keys.parse_key(key).kind != kind:
+            parsed = keys.parse_key(key)
+            if parsed.kind != kind:
                 raise ValueError(f"not a {kind} key")
         except ValueError as error:
-            self.counters.record_malformed(kind)
+            self.counters.record_malformed(kind, "key")
             log.warning("dropped a sample on unexpected key %s: %s", key, error)
+            return
+        sender = parsed.ids[-1]
+        if kind != keys.PATCH and self.members is not None and sender not in self.members:
+            self.counters.record_malformed(kind, "not_member")
+            log.warning("dropped a %s on %s: follower %d is not in the swarm", kind, key, sender)
+            return
+        size = len(sample.payload)
+        if size > self.max_payload_bytes.get(kind, size):
+            self.counters.record_malformed(kind, "too_large")
+            log.warning("dropped a %s on %s: %d bytes, at most %d expected", kind, key, size,
+                        self.max_payload_bytes[kind])
             return
         try:
             inbox.put_nowait(Received(key, sample.payload.to_bytes(), received_wall_ns))
