@@ -79,7 +79,7 @@ class _Swarm:
         run = len(self.leaders) + 1
         out_dir = self.out / f"leader-run{run}"
         node = nodes.NodeProcess(f"leader-run{run}", nodes.node_command(
-            "leader", "--followers", str(self.followers), "--frames", str(frames), "--out", str(out_dir),
+            "leader", "--frames", str(frames), "--out", str(out_dir),
             "--listen", self.endpoint, "--quiet", "--no-pictures", "--first-scene", str(first_scene),
             "--deadline-ms", str(DEADLINE_MS), "--peer-wait-ms", str(PEER_WAIT_MS), "--wait-s", str(LEADER_WAIT_S),
             *self.common), self.out / "logs" / f"leader-run{run}.log")
@@ -182,7 +182,7 @@ def measure(options: Options) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     dataset = nodes.small_world(options.runs_dir / "scenes-small", frames)
     common = nodes.mission_args(options, dataset=dataset, scene_cache=options.runs_dir / "scenes-small",
-                                link=LINK, link_seed=SEED)
+                                link=LINK, link_seed=SEED, extra=("--followers", str(followers)))
     endpoint = loopback_endpoint(free_loopback_ports(1)[0])
     swarm = _Swarm(out, common, endpoint, followers, frames)
     rng = random.Random(SEED)

@@ -55,7 +55,7 @@ def measure(options: Options) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     cache = options.runs_dir / "scenes-small"
     dataset = nodes.small_world(cache, frames)
-    common = nodes.mission_args(options, dataset=dataset, scene_cache=cache, extra=("--swarm", SWARM))
+    common = nodes.mission_args(options, dataset=dataset, scene_cache=cache, extra=("--swarm", SWARM, "--followers", str(followers)))
     endpoint = loopback_endpoint(free_loopback_ports(1)[0])
     runs = {i: 0 for i in range(1, followers + 1)}
     followers_now: dict[int, nodes.NodeProcess] = {}
@@ -81,7 +81,7 @@ def measure(options: Options) -> dict:
         start_follower(i)
     leader_out = out / "leader"
     leader = nodes.NodeProcess("leader", nodes.node_command(
-        "leader", "--followers", str(followers), "--frames", str(frames), "--out", str(leader_out),
+        "leader", "--frames", str(frames), "--out", str(leader_out),
         "--listen", endpoint, "--quiet", "--no-pictures", "--deadline-ms", str(DEADLINE_MS),
         "--peer-wait-ms", str(PEER_WAIT_MS), *common), out / "logs" / "leader.log").start()
     every.append(leader)
