@@ -5,14 +5,18 @@ over a link that drops whole messages (`--link ideal,drop=0.05`, seeded). While 
 it injects, at seeded random times, follower faults of three kinds: SIGKILL (and a fresh process
 a moment later), SIGSTOP (SIGCONT a few seconds later) and a restart (SIGTERM, then a fresh
 process); every kind at least once. Once the leader has written a third of the frames it is
-killed (SIGKILL) while the followers keep running, and a new leader takes over the rest of the
-mission: `--frames` the frames not yet written, `--first-scene` the first scene not yet fused.
+killed (SIGKILL) while the followers keep running, and started again with the same command (as
+a supervisor would), into a fresh output folder: it flies the mission again from frame 0 with the
+options every node agreed on (the followers check that frame N flies over scene first-scene + N,
+so a leader cannot resume at a later scene alone).
 
 Figures: faults injected by kind (and the messages the link dropped, as the nodes that wrote a
 report counted them), frames flown, fused, degraded and lost (a scene of the mission with no
-fused frame), node crashes (a process that exited on its own with an error, with the exception
-its log ends with), and processes left behind after the bench stopped the swarm. Must hold:
-every scene fused (degraded where a fault needs it), no frame lost, no crash, nothing left.
+fused frame, over both leader runs), the frames of the restarted leader with at least one
+follower result (the swarm recovers from the restart), node crashes (a process that exited on
+its own with an error, with the exception its log ends with), and processes left behind after
+the bench stopped the swarm. Must hold: every scene fused (degraded where a fault needs it), no
+frame lost, results again after the leader restart, no crash, nothing left behind.
 """
 
 from __future__ import annotations
@@ -128,7 +132,7 @@ def _fly(swarm: _Swarm, rng: random.Random, gap_s: tuple[float, float], limit_s:
             leader.kill_group()
             done = swarm.records()
             time.sleep(rng.uniform(*RESTART_AFTER_S))
-            swarm.start_leader(swarm.frames - len(done), len(done))
+            swarm.start_leader(swarm.frames, 0)
             faults["leader_kill_restart"] += 1
         for entry in [d for d in due if d[0] <= now]:
             due.remove(entry)
@@ -145,7 +149,8 @@ def _fly(swarm: _Swarm, rng: random.Random, gap_s: tuple[float, float], limit_s:
                 swarm.start_follower(i)
         busy = {i for _, _, i in due}
         ready = [i for i, node in swarm.follower.items() if node.alive() and not node.stopped and i not in busy]
-        if now >= next_fault and ready and len(swarm.records()) < swarm.frames - 1:
+        flown_now = len(nodes.read_records(swarm.leaders[-1][1] / "frames.jsonl"))
+        if now >= next_fault and ready and (faults["leader_kill_restart"] == 0 or flown_now < swarm.frames - 1):
             kind = plan.pop(0) if plan else rng.choice(FOLLOWER_FAULTS)
             i = rng.choice(ready)
             node = swarm.follower[i]
@@ -171,6 +176,16 @@ def _fly(swarm: _Swarm, rng: random.Random, gap_s: tuple[float, float], limit_s:
             swarm.follower[i].signal(signal.SIGCONT)
     return {"faults": faults, "leader_exit": ended, "stalled": stalled,
             "wall_s": round(time.monotonic() - started, 1)}
+
+
+def _summed_rejections(reports: list[dict]) -> dict:
+    """The followers' `rejected` counts ({kind: {reason: n}}), summed."""
+    total: dict[str, dict[str, int]] = {}
+    for report in reports:
+        for kind, reasons in report.get("rejected", {}).items():
+            for reason, n in reasons.items():
+                total.setdefault(kind, {})[reason] = total.get(kind, {}).get(reason, 0) + n
+    return total
 
 
 def measure(options: Options) -> dict:
@@ -222,11 +237,15 @@ def measure(options: Options) -> dict:
         "frames_degraded": sum(1 for record in records if record["degraded"]),
         "frames_lost": len(lost),
         "lost_scenes": lost,
+        "restarted_leader_frames_with_results": sum(
+            1 for r in nodes.read_records(swarm.leaders[-1][1] / "frames.jsonl") if any(c["arrived"] for c in r["cells"]))
+        if len(swarm.leaders) > 1 else None,
         "leader_runs": [{"first_scene": first, "frames": len(nodes.read_records(d / "frames.jsonl")),
                          "degraded": sum(r["degraded"] for r in nodes.read_records(d / "frames.jsonl")),
                          "exit": leader.returncode, "out": str(d)} for leader, d, first in swarm.leaders],
         "final_leader_state": last_status.get("state"),
         "stale_requests": sum(report.get("stale_requests", 0) for report in reports),
+        "rejected_by_followers": _summed_rejections(reports),
         "node_crashes": len(swarm.crashes),
         "crashes": swarm.crashes,
         "stop_exit_codes": stop_codes,
@@ -243,6 +262,7 @@ def measure(options: Options) -> dict:
         ("node crashes", result["node_crashes"] != 0),
         ("processes left behind", result["processes_left_behind"] != 0),
         ("mission not completed", not result["mission_completed"]),
+        ("no follower result after the leader restart", not result["restarted_leader_frames_with_results"]),
     ) if bad]
     result["checks_failed"] = failed
     if failed:
@@ -258,9 +278,14 @@ def markdown(result: dict) -> str:
                  f"{sum(drops.values())}" + (f" ({', '.join(f'{k} {n}' for k, n in drops.items())})" if drops else "")])
     frames = [["planned", result["frames_planned"]], ["flown", result["frames_flown"]],
               ["fused", result["frames_fused"]], ["degraded", result["frames_degraded"]],
-              ["lost", result["frames_lost"]], ["node crashes", result["node_crashes"]],
+              ["lost", result["frames_lost"]],
+              ["frames of the restarted leader with a follower result", result["restarted_leader_frames_with_results"]],
+              ["node crashes", result["node_crashes"]],
               ["processes left behind", result["processes_left_behind"]],
-              ["stale requests dropped by followers", result["stale_requests"]]]
+              ["stale requests dropped by followers", result["stale_requests"]],
+              ["messages the followers rejected (reports written)",
+               ", ".join(f"{kind} {reason} {n}" for kind, reasons in result["rejected_by_followers"].items()
+                         for reason, n in reasons.items()) or "0"]]
     runs = [[f"leader run {n}", run["first_scene"], run["frames"], run["degraded"], run["exit"]]
             for n, run in enumerate(result["leader_runs"], 1)]
     crashes = "".join(f"\n- {c['node']} (exit {c['exit']}, {c['after_s']} s): {'; '.join(c['exceptions']) or 'no traceback'}"

@@ -152,8 +152,9 @@ def test_chaos_quick_injects_every_fault_kind_and_accounts_for_every_frame(quick
     result = record["result"]
     assert all(result["faults"][kind] >= 1 for kind in ("follower_sigkill", "follower_sigstop", "follower_restart"))
     assert result["faults"]["leader_kill_restart"] == 1 and len(result["leader_runs"]) == 2
-    assert result["leader_runs"][1]["first_scene"] == result["leader_runs"][0]["frames"]
+    assert result["leader_runs"][1]["first_scene"] == 0
     assert result["frames_flown"] == sum(run["frames"] for run in result["leader_runs"])
+    assert result["leader_runs"][1]["frames"] == result["frames_planned"]
     assert result["frames_planned"] == 16
 
 
@@ -162,6 +163,7 @@ def test_chaos_quick_loses_no_frame_and_crashes_no_node(quick_run):
     _, record = quick_run("chaos")
     result = record["result"]
     assert result["frames_lost"] == 0 and result["frames_fused"] == result["frames_planned"]
+    assert result["restarted_leader_frames_with_results"] > 0
     assert result["node_crashes"] == 0, result["crashes"]
     assert result["processes_left_behind"] == 0 and result["mission_completed"]
 
