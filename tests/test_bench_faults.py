@@ -1,5 +1,5 @@
 """The fault suites (`chaos`, `soak`, `fuzz`): their helpers, the fuzzer's mutations, and a smoke
-run of each `--quick` on the real swarm (about 40 s, 45 s and 20 s on 2 cores).
+run of each `--quick` on the real swarm (about 35 s, 45 s and 50 s on 2 cores).
 
 The smoke runs check that a suite writes its figures and that its exit status says what they
 say; the figures that must hold (no crash, no frame lost, nothing left behind) are their own
