@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_size_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("-v", "--verbose", action="store_true", help="the children log every event")
+    parser.add_argument("--insecure", action="store_true",
+                        help="plain TCP between the UAVs (default: mutual TLS, with a fresh CA and identities "
+                             "issued in OUT/certs for the run; docs/security.md)")
     add_node_arguments(parser, zenoh=False)
 
 
@@ -32,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from skyseg_edge.config import mission_config_from_args
+    from skyseg_edge.emulation import Pace
     from skyseg_edge.nodes.interrupts import StopSignals
     from skyseg_edge.nodes.options import check_node_arguments
     from skyseg_edge.nodes.swarm import SwarmPlan, format_summary, run_swarm
@@ -45,19 +49,20 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, scene_cache=str(out_dir / "scenes"))
     world = mission_world(config)
     frames = range(config.first_scene, config.first_scene + args.frames)
+    shared = [*config.to_args(), "--device", args.device.name, "--link", args.link.name,
+              "--link-seed", str(args.link_seed), "--pace", str(args.pace),
+              "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms)]
+    if args.verbose:
+        shared.append("--verbose")
+    leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
+    plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
+                     leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads,
+                     realtime=args.pace is Pace.REALTIME, secure=not args.insecure, swarm=config.swarm)
     with StopSignals() as signals:  # from here on SIGINT, SIGTERM and SIGHUP stop the swarm cleanly
         with Progress(len(frames), "preparing scenes", enabled=not args.quiet) as bar:
             for index in frames:
                 world.prepare([index])
                 bar.update(1)
-        shared = [*config.to_args(), "--device", args.device.name, "--link", args.link.name,
-                  "--link-seed", str(args.link_seed), "--pace", str(args.pace),
-                  "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms)]
-        if args.verbose:
-            shared.append("--verbose")
-        leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
-        plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
-                         leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads)
         outcome = run_swarm(plan, show_progress=not args.quiet, signals=signals)
     if outcome.summary is None:
         if outcome.code == 1:

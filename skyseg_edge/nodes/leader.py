@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from skyseg_edge.atomic import write_json_atomic
-from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
+from skyseg_edge.emulation import DeviceClock, FrameTimes, Pace, StageTime
 from skyseg_edge.metrics import confusion_matrix, mean_iou
 from skyseg_edge.nodes import stages
 from skyseg_edge.nodes.admission import check_result
@@ -66,7 +66,7 @@ class LeaderNode:
     """The leader UAV of one mission of `frames` frames."""
 
     def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, *,
-                 config: MissionConfig, frames: int, followers: int, deadline_ms: float, out_dir: Path | None,
+                 config: MissionConfig, frames: int, deadline_ms: float, out_dir: Path | None,
                  pictures: bool = True, show_progress: bool = True):
         self.world = world
         self.model = model
@@ -74,7 +74,7 @@ class LeaderNode:
         self.clock = clock
         self.config = config
         self.frames = frames
-        self.followers_expected = followers
+        self.followers_expected = config.followers
         self.deadline_s = deadline_ms / 1000.0
         self.out_dir = out_dir
         self.show_progress = show_progress
@@ -92,19 +92,18 @@ class LeaderNode:
     # -- intake --------------------------------------------------------------------------
 
     def _take(self, timeout_s: float) -> object | None:
-        """The next inbox item; liveliness events are applied here and not returned."""
+        """The next inbox item (None if none came within `timeout_s`); a follower's liveliness
+        event is applied here before it is returned."""
         try:
             item = self.inbox.get(timeout=timeout_s)
         except queue.Empty:
             return None
-        if isinstance(item, LivelinessEvent):
-            if item.role == FOLLOWER:
-                (self.alive.add if item.joined else self.alive.discard)(item.node_id)
-                self.silent.pop(item.node_id, None)
-                if item.joined:
-                    self.transport.prepare_publishers([item.node_id])
-                log.info("follower %d %s", item.node_id, "joined" if item.joined else "left")
-            return item
+        if isinstance(item, LivelinessEvent) and item.role == FOLLOWER:
+            (self.alive.add if item.joined else self.alive.discard)(item.node_id)
+            self.silent.pop(item.node_id, None)
+            if item.joined:
+                self.transport.prepare_publishers([item.node_id])
+            log.info("follower %d %s", item.node_id, "joined" if item.joined else "left")
         return item
 
     def _flying(self, frame_id: int) -> list[int]:
@@ -325,7 +324,7 @@ class LeaderNode:
                     if stop.is_set():
                         break
                     record = self.run_frame(frame_id, stop)
-                    overruns = sum(1 for r in self.log.records if r["overrun_stages"])
+                    overruns = sum(1 for r in self.log.records if r["overrun_stages"]) if self.clock.pace is Pace.REALTIME else 0
                     bar.update(1, mIoU=record["miou"], followers=len(record["followers_alive"]),
                                degraded=sum(r["degraded"] for r in self.log.records),
                                **({"overruns": overruns} if overruns else {}))

@@ -29,11 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from skyseg_edge.atomic import write_json_atomic
+from skyseg_edge.atomic import write_json_atomic, write_text_atomic
+from skyseg_edge.certs import issue_swarm
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
 from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import Lifeline
-from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log
+from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log, with_follower_bytes
 from skyseg_edge.progress import Progress
 from skyseg_edge.transport import FOLLOWER, LEADER
 from skyseg_edge.transport.options import LocalSwarmEndpoints
@@ -48,6 +49,10 @@ FINISH_GRACE_S = 10.0
 POLL_S = 0.2
 #: The leader's states that mean it is past waiting for its followers.
 FLYING_STATES = ("flying", "done", "failed")
+
+
+#: Where a secure run's identities are issued, in its output folder.
+CERTS_FOLDER = "certs"
 
 
 @dataclass
@@ -103,6 +108,11 @@ class SwarmPlan:
     follower_args: list[str]
     cores: tuple[int, ...] | None = None
     threads: int | None = None
+    #: Under `--pace realtime` the progress bar counts the frames where the host overran.
+    realtime: bool = False
+    #: Mutual TLS between the children, with identities issued for this run (`CERTS_FOLDER`).
+    secure: bool = False
+    swarm: str = "skyseg"
 
 
 def _node_command(role: str, args: list[str]) -> list[str]:
@@ -120,7 +130,7 @@ class SwarmLauncher:
     def __init__(self, plan: SwarmPlan):
         self.plan = plan
         self.children: list[Child] = []
-        self.endpoints = LocalSwarmEndpoints()
+        self.endpoints = LocalSwarmEndpoints(secure=plan.secure)
         self.lifeline = Lifeline()
 
     def _start(self, name: str, role: str, args: list[str], share: CpuShare) -> Child:
@@ -141,17 +151,22 @@ class SwarmLauncher:
         """Start the followers, then the leader; returns the leader."""
         plan = self.plan
         shares = spread_processes(plan.followers + 1, plan.cores)
+        security: list[str] = []
+        if plan.secure:  # a fresh CA and identities for every run, in the run folder
+            identities = plan.out_dir / CERTS_FOLDER
+            issue_swarm(identities, swarm=plan.swarm, followers=plan.followers)
+            security = ["--secure", str(identities)]
         for follower_id in range(1, plan.followers + 1):
             report = plan.out_dir / f"follower-{follower_id}.json"
             report.unlink(missing_ok=True)
             self._start(f"follower-{follower_id}", "follower", [
                 "--id", str(follower_id), "--report", str(report),
-                *self.endpoints.arguments(FOLLOWER),
+                *self.endpoints.arguments(FOLLOWER), *security,
                 *plan.shared_args, *plan.follower_args,
             ], shares[follower_id])
         return self._start("leader", "leader", [
             "--frames", str(plan.frames), "--out", str(plan.out_dir),
-            *self.endpoints.arguments(LEADER), "--quiet", *plan.shared_args, *plan.leader_args,
+            *self.endpoints.arguments(LEADER), *security, "--quiet", *plan.shared_args, *plan.leader_args,
         ], shares[0])
 
     def _status(self) -> dict:
@@ -174,8 +189,10 @@ class SwarmLauncher:
                 records = self._frames_done()
                 if len(records) > bar.count:
                     last = records[-1]
+                    overruns = sum(1 for r in records if r["overrun_stages"]) if self.plan.realtime else 0
                     bar.update(len(records) - bar.count, alive=f"{len(last['followers_alive'])}/{self.plan.followers}",
-                               mIoU=last["miou"], degraded=sum(r["degraded"] for r in records))
+                               mIoU=last["miou"], degraded=sum(r["degraded"] for r in records),
+                               **({"overruns": overruns} if overruns else {}))
                 elif status.get("state") == "waiting":
                     bar.set(alive=f"{len(status['alive'])}/{status['expected']}")
                 dead = [c for c in self.children[:-1] if c.process.poll() is not None]
@@ -230,8 +247,10 @@ class SwarmLauncher:
             path = out / f"follower-{follower_id}.json"
             if path.exists():
                 follower_reports.append(json.loads(path.read_text()))
+        records = with_follower_bytes(self._frames_done(), follower_reports)
+        write_text_atomic(out / FRAME_LOG, "".join(json.dumps(record) + "\n" for record in records))
         summary = summarise(
-            self._frames_done(), followers=self.plan.followers, leader_counters=leader_report,
+            records, followers=self.plan.followers, leader_counters=leader_report,
             follower_counters=follower_reports, confusion=np.array(leader_report["confusion"]),
             class_names=tuple(leader_report["class_names"]), fused_hw=tuple(leader_report["fused_hw"]),
             extra={"config": leader_report["config"],
@@ -317,7 +336,7 @@ def format_summary(summary: dict) -> str:
         lines.append(f"| {stage} | {stats['p50']:.1f} | {stats['p95']:.1f} | "
                      f"{stats['device_p50']:.1f} | {stats['device_p95']:.1f} |")
     overruns = summary["overruns"]
-    if overruns["frames"]:
+    if overruns["frames"] and summary.get("config", {}).get("pace") == "realtime":
         stages = ", ".join(f"{stage} {count}" for stage, count in overruns["per_stage"].items())
         lines += ["", f"the host overran its device time in {overruns['frames']} of {summary['frames']} frames "
                       f"({stages}); the wall clock fell {overruns['wall_behind_device_ms']:.0f} ms behind the device "
