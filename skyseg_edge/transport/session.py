@@ -54,8 +54,9 @@ from skyseg_edge.protocol import (
 )
 from skyseg_edge.transport import keys
 from skyseg_edge.transport.config import ZenohSettings
-from skyseg_edge.transport.counters import RECEIVED, SENT, ByteCounters
+from skyseg_edge.transport.counters import RECEIVED, SENT
 from skyseg_edge.transport.inbox import Delivery, Received
+from skyseg_edge.transport.link_loss import CountersWithLinkLoss
 from skyseg_edge.transport.liveliness import AliveNodes
 
 log = logging.getLogger(__name__)
@@ -147,7 +148,7 @@ class Transport:
         self.role = role
         self.node_id = node_id
         self.node_name = node_name or keys.node_name(role, node_id)
-        self.counters = ByteCounters()
+        self.counters = CountersWithLinkLoss()
         self.radio = radio
         self.realtime = realtime
         self.members = None if followers is None else frozenset(range(1, followers + 1))
@@ -265,14 +266,21 @@ class Transport:
 
     def _send(self, key: str, message: Message, *, receiver: str, sent_device_ms: float) -> int:
         sent_wall_ns = time.time_ns()
+        dropped = False
         if self.radio is not None:
             size = encoded_size(message, swarm=self.swarm, sender=self.node_name)
-            start_ms = self.radio.send(receiver, size, sent_device_ms)
+            transfer = self.radio.transmit(receiver, size, sent_device_ms)
+            start_ms, dropped = transfer.start_ms, transfer.dropped
             if self.realtime:  # its transmission starts once this node's radio is free
                 sent_wall_ns += round((start_ms - sent_device_ms) * 1e6)
             sent_device_ms = start_ms
         payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms,
                          sent_wall_ns=sent_wall_ns)
+        if dropped:  # the link lost it whole (--link ...,drop=P): radio time taken, nothing put
+            self.counters.record_lost(message.MSG_TYPE, sender=self.node_name, receiver=receiver,
+                                      data_bytes=message.data_bytes, payload_bytes=len(payload))
+            log.info("the link dropped a %s to %s (frame %d)", message.MSG_TYPE, receiver, message.frame_id)
+            return len(payload)
         self._put(key, payload)
         self.counters.record(
             SENT,
