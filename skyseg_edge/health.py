@@ -3,7 +3,7 @@
 A node opens its Zenoh session at start and keeps it open until it exits, so a TCP connection
 to each of its listen endpoints succeeding means the node is up and reachable by its peers.
 The endpoints are the node's own: `SKYSEG_ZENOH_LISTEN`, else the `listen` of the
-`SKYSEG_ZENOH_CONFIG` file. Endpoints with port 0 (any free port) cannot be checked.
+`SKYSEG_ZENOH_CONFIG` (or `ZENOH_CONFIG`) file. Endpoints with port 0 (any free port) cannot be checked.
 """
 
 from __future__ import annotations

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
 import threading
 
 import pytest
@@ -100,6 +102,53 @@ def test_multicast_and_shared_memory_follow_the_file_only_when_allowed(tmp_path)
     assert allowed.allow_multicast and allowed.allow_shared_memory
     assert config_json(allowed)["scouting"]["multicast"]["enabled"] is True
     assert config_json(allowed)["transport"]["shared_memory"]["enabled"] is True
+
+
+def test_zenoh_config_is_the_fallback_of_skyseg_zenoh_config(tmp_path):
+    ours, zenohs = tmp_path / "ours.json5", tmp_path / "zenohs.json5"
+    ours.write_text('{ mode: "client" }')
+    zenohs.write_text('{ mode: "router" }')
+    fallback = ZenohSettings.from_env(environ={"ZENOH_CONFIG": str(zenohs)})
+    assert fallback.config_file == str(zenohs) and config_json(fallback)["mode"] == "router"
+    both = ZenohSettings.from_env(environ={"ZENOH_CONFIG": str(zenohs), "SKYSEG_ZENOH_CONFIG": str(ours)})
+    assert both.config_file == str(ours)
+    empty = ZenohSettings.from_env(environ={"ZENOH_CONFIG": str(zenohs), "SKYSEG_ZENOH_CONFIG": " "})
+    assert empty.config_file == str(zenohs)
+    assert ZenohSettings.from_env(environ={}).config_file is None
+
+
+def test_a_file_setting_the_project_turns_off_is_named_in_a_warning(tmp_path):
+    on, off = tmp_path / "on.json5", tmp_path / "off.json5"
+    on.write_text("{ scouting: { multicast: { enabled: true } } }")  # shared memory: Zenoh's default, on
+    off.write_text("{ scouting: { multicast: { enabled: false } }, transport: { shared_memory: { enabled: false } } }")
+    warnings = ZenohSettings(config_file=str(on)).overridden_file_settings()
+    assert len(warnings) == 2
+    assert "multicast scouting" in warnings[0] and "SKYSEG_ZENOH_ALLOW_MULTICAST=1" in warnings[0]
+    assert "shared memory" in warnings[1] and "SKYSEG_ZENOH_ALLOW_SHM=1" in warnings[1]
+    assert all(str(on) in warning for warning in warnings)
+    assert ZenohSettings(config_file=str(off)).overridden_file_settings() == []
+    assert ZenohSettings().overridden_file_settings() == []  # no file: nothing of the user's to override
+    allowed = ZenohSettings(config_file=str(on), allow_multicast=True, allow_shared_memory=True)
+    assert allowed.overridden_file_settings() == []
+
+
+def test_a_session_logs_the_warning_and_zenohs_own_log_follows_rust_log(tmp_path):
+    config_file = tmp_path / "on.json5"
+    config_file.write_text("{ scouting: { multicast: { enabled: true } } }")
+    script = (
+        "from skyseg_edge.transport.config import ZenohSettings\n"
+        "from skyseg_edge.transport.session import _open_session\n"
+        f"_open_session(ZenohSettings(config_file={str(config_file)!r})).close()\n"
+    )
+    environ = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}
+    quiet = subprocess.run([sys.executable, "-c", script], env=environ, capture_output=True, text=True, timeout=60)
+    assert quiet.returncode == 0, quiet.stderr
+    assert "leaves multicast scouting on" in quiet.stderr
+    assert "zenoh::" not in quiet.stdout + quiet.stderr
+    logged = subprocess.run([sys.executable, "-c", script], env={**environ, "RUST_LOG": "info"},
+                            capture_output=True, text=True, timeout=60)
+    assert logged.returncode == 0, logged.stderr
+    assert "zenoh::net::runtime" in logged.stdout and "INFO" in logged.stdout  # Zenoh logs on stdout
 
 
 def test_invalid_settings_are_rejected_with_the_reason(tmp_path):

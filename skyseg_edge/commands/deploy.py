@@ -52,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     health = actions.add_parser("health", help="check that this node's Zenoh listen endpoints accept connections")
     health.add_argument("--endpoint", action="append", metavar="ENDPOINT",
                         help="endpoint to check (repeatable; default: SKYSEG_ZENOH_LISTEN, else the "
-                             "SKYSEG_ZENOH_CONFIG file's listen endpoints)")
+                             "SKYSEG_ZENOH_CONFIG or ZENOH_CONFIG file's listen endpoints)")
 
 
 def run(args: argparse.Namespace) -> int:

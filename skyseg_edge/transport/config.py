@@ -10,12 +10,15 @@ unless an environment variable allows them (then the file, or Zenoh's own defaul
 - shared memory (`SKYSEG_ZENOH_ALLOW_SHM=1`): Zenoh 1.10 enables it by default and then carries
   large payloads between processes of one host through 16 MiB pools in /dev/shm. A UAV's radio
   never can, the pools of a killed process stay behind, and Docker's default /dev/shm is 64 MiB.
+A config file that leaves one of them on (Zenoh's default is on) is overridden with a warning
+(`overridden_file_settings`, logged when a session opens).
 
 Environment variables:
     SKYSEG_ZENOH_MODE             peer | client | router
     SKYSEG_ZENOH_LISTEN           comma-separated endpoints, e.g. tcp/127.0.0.1:7447
     SKYSEG_ZENOH_CONNECT          comma-separated endpoints
     SKYSEG_ZENOH_CONFIG           path of a JSON5 Zenoh config file
+    ZENOH_CONFIG                  the same, Zenoh's own variable: read when SKYSEG_ZENOH_CONFIG is unset
     SKYSEG_ZENOH_ALLOW_MULTICAST  1 to let multicast scouting follow the file / Zenoh default
     SKYSEG_ZENOH_ALLOW_SHM        1 to let shared memory follow the file / Zenoh default
 An empty variable counts as unset.
@@ -35,6 +38,8 @@ ENV_MODE = "SKYSEG_ZENOH_MODE"
 ENV_LISTEN = "SKYSEG_ZENOH_LISTEN"
 ENV_CONNECT = "SKYSEG_ZENOH_CONNECT"
 ENV_CONFIG = "SKYSEG_ZENOH_CONFIG"
+#: Zenoh's own config-file variable, the fallback of ENV_CONFIG.
+ENV_ZENOH_CONFIG = "ZENOH_CONFIG"
 ENV_ALLOW_MULTICAST = "SKYSEG_ZENOH_ALLOW_MULTICAST"
 ENV_ALLOW_SHM = "SKYSEG_ZENOH_ALLOW_SHM"
 
@@ -44,6 +49,8 @@ DEFAULT_MODE = "peer"
 #: that gossip discovered, and nothing listens on an outside interface.
 DEFAULT_LISTEN = ("tcp/127.0.0.1:0",)
 LOOPBACK_HOST = "127.0.0.1"
+_MULTICAST_KEY = "scouting/multicast/enabled"
+_SHM_KEY = "transport/shared_memory/enabled"
 
 
 def loopback_endpoint(port: int) -> str:
@@ -123,14 +130,16 @@ class ZenohSettings:
         base: ZenohSettings | None = None,
         environ: Mapping[str, str] = os.environ,
     ) -> ZenohSettings:
-        """`base` (default: all unset) with the SKYSEG_ZENOH_* variables that are set on top."""
+        """`base` (default: all unset) with the SKYSEG_ZENOH_* variables that are set on top
+        (the config file: SKYSEG_ZENOH_CONFIG, else ZENOH_CONFIG)."""
         base = base or cls()
         return dataclasses.replace(
             base,
             mode=environ.get(ENV_MODE, "").strip() or base.mode,
             listen=_split_env(environ, ENV_LISTEN) or base.listen,
             connect=_split_env(environ, ENV_CONNECT) or base.connect,
-            config_file=environ.get(ENV_CONFIG, "").strip() or base.config_file,
+            config_file=(environ.get(ENV_CONFIG, "").strip() or environ.get(ENV_ZENOH_CONFIG, "").strip()
+                         or base.config_file),
             allow_multicast=base.allow_multicast or environ.get(ENV_ALLOW_MULTICAST, "").strip() == "1",
             allow_shared_memory=base.allow_shared_memory or environ.get(ENV_ALLOW_SHM, "").strip() == "1",
         )
@@ -150,8 +159,17 @@ class ZenohSettings:
     def to_zenoh_config(self) -> zenoh.Config:
         """The session config: the file (if any), the set values and the defaults on top of it,
         multicast scouting and shared memory off unless allowed."""
+        return self._build()[0]
+
+    def overridden_file_settings(self) -> list[str]:
+        """One sentence per feature the config file leaves on and the project turns off (empty
+        without a file): what a node warns about when it opens its session."""
+        return self._build()[1]
+
+    def _build(self) -> tuple[zenoh.Config, list[str]]:
         config = _read_config_file(self.config_file) if self.config_file else zenoh.Config()
         builtin = zenoh.Config()
+        overridden: list[str] = []
 
         def file_sets(key: str) -> bool:
             return config.get_json(key) != builtin.get_json(key)
@@ -170,8 +188,14 @@ class ZenohSettings:
             put("connect/endpoints", list(self.connect))
         if self.gossip is not None or not file_sets("scouting/gossip/enabled"):
             put("scouting/gossip/enabled", True if self.gossip is None else self.gossip)
-        if not self.allow_multicast:
-            put("scouting/multicast/enabled", False)
-        if not self.allow_shared_memory:
-            put("transport/shared_memory/enabled", False)
-        return config
+        for key, feature, allowed, variable in (
+            (_MULTICAST_KEY, "multicast scouting", self.allow_multicast, ENV_ALLOW_MULTICAST),
+            (_SHM_KEY, "shared memory", self.allow_shared_memory, ENV_ALLOW_SHM),
+        ):
+            if allowed:
+                continue
+            if self.config_file and json.loads(config.get_json(key)) is True:
+                overridden.append(f"the Zenoh config file {self.config_file} leaves {feature} on ({key}); "
+                                  f"turned off (set {variable}=1 to keep it on)")
+            put(key, False)
+        return config, overridden

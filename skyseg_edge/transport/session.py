@@ -83,8 +83,13 @@ class NodeIdTaken(RuntimeError):
 
 
 def _open_session(settings: ZenohSettings) -> zenoh.Session:
-    """A Zenoh session for `settings`; raises ConnectionError if Zenoh refuses it."""
+    """A Zenoh session for `settings`, with Zenoh's own log on stderr as RUST_LOG asks (none
+    without it) and a warning for each setting of the config file the project overrides;
+    raises ConnectionError if Zenoh refuses it."""
+    zenoh.try_init_log_from_env()
     config = settings.to_zenoh_config()
+    for overridden in settings.overridden_file_settings():
+        log.warning(overridden)
     try:
         return zenoh.open(config)
     except zenoh.ZError as error:
