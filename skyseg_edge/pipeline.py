@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -86,7 +86,7 @@ def probabilities_and_labels(logits: torch.Tensor, out_hw: tuple[int, int]) -> t
     upsampled = F.interpolate(logits.float(), size=out_hw, mode="bilinear", align_corners=False)[0]
     top, labels = upsampled.max(dim=0)
     denominator = torch.exp(upsampled - top.unsqueeze(0)).sum(dim=0)
-    return labels.to(torch.int16).numpy(), (1.0 / denominator).numpy().astype(np.float32)
+    return labels.to(torch.int16).cpu().numpy(), (1.0 / denominator).cpu().numpy().astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -94,14 +94,18 @@ def probabilities_and_labels(logits: torch.Tensor, out_hw: tuple[int, int]) -> t
 
 
 class LeaderModel:
-    """The leader's SegFormer with optional LN adaptation."""
+    """The leader's SegFormer with optional LN adaptation, on `device` (a torch device; its
+    inputs go there, its results come back to the CPU)."""
 
-    def __init__(self, checkpoint: Checkpoint, *, adapt: bool = True, alpha: float = DEFAULT_ALPHA):
+    def __init__(self, checkpoint: Checkpoint, *, adapt: bool = True, alpha: float = DEFAULT_ALPHA,
+                 device: str | torch.device = "cpu"):
         if family(checkpoint.model_name) != "segformer":
             raise ValueError(f"the leader needs a SegFormer (its attention selects patches), got {checkpoint.model_name}")
         self.checkpoint = checkpoint
         self.model = checkpoint.model.eval()
         self.ln: LnAdaptation | None = adapt_layer_norms(self.model, checkpoint.norm_stats, alpha) if adapt else None
+        self.device = torch.device(device)
+        self.model.to(self.device)  # after the adaptive layers are in, so their statistics move too
 
     @property
     def num_classes(self) -> int:
@@ -145,11 +149,17 @@ def leader_forward(leader: LeaderModel, image: np.ndarray, *, fused_hw: tuple[in
     """
     start = time.perf_counter()
     with torch.inference_mode():
-        output = leader.model(image_to_tensor(image), output_attentions=attention)
+        output = leader.model(image_to_tensor(image).to(leader.device), output_attentions=attention)
     inference_wall_ms = _elapsed_ms(start)
     start = time.perf_counter()
     coarse_labels, coarse_probabilities = probabilities_and_labels(output.logits, fused_hw)
+    output = _on_cpu(output)  # for the selectors (numpy); no copy when it is there already
     return LeaderForward(output, coarse_labels, coarse_probabilities, inference_wall_ms, _elapsed_ms(start))
+
+
+def _on_cpu(output: SegmentationOutput) -> SegmentationOutput:
+    attentions = None if output.attentions is None else tuple(a.cpu() for a in output.attentions)
+    return replace(output, logits=output.logits.cpu(), attentions=attentions)
 
 
 def select_cells(
@@ -213,7 +223,8 @@ class FollowerModel:
     LayerNorms locally.
     """
 
-    def __init__(self, checkpoint: Checkpoint, *, adapt: bool = True, alpha: float = DEFAULT_ALPHA):
+    def __init__(self, checkpoint: Checkpoint, *, adapt: bool = True, alpha: float = DEFAULT_ALPHA,
+                 device: str | torch.device = "cpu"):
         self.checkpoint = checkpoint
         self.model = checkpoint.model.eval()
         self.bn: CrossDeviceBnAdaptation | None = None
@@ -222,6 +233,8 @@ class FollowerModel:
             self.bn = adapt_batch_norms(self.model, checkpoint.norm_stats, alpha)
         elif adapt:
             self.ln = adapt_layer_norms(self.model, checkpoint.norm_stats, alpha)
+        self.device = torch.device(device)
+        self.model.to(self.device)  # as the leader's: after the adaptive layers are in
 
     @property
     def num_classes(self) -> int:
@@ -250,7 +263,7 @@ def follower_step(follower: FollowerModel, image: np.ndarray, *, peers: Sequence
     if follower.bn is not None:
         follower.bn.use_peer_statistics(peers)
     with torch.inference_mode():
-        output = follower.model(image_to_tensor(image))
+        output = follower.model(image_to_tensor(image).to(follower.device))
     timings["follower_inference_ms"] = _elapsed_ms(start)
     start = time.perf_counter()
     labels, probabilities = probabilities_and_labels(output.logits, image.shape[:2])

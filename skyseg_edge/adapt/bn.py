@@ -150,8 +150,8 @@ class CrossDeviceBnAdaptation:
 
     def local_statistics(self) -> BnStatistics:
         """The statistics of the last forward, as fp16, for the peers."""
-        means = torch.cat([layer.local_mean for layer in self.layers]).numpy()
-        variances = torch.cat([layer.local_var for layer in self.layers]).numpy()
+        means = torch.cat([layer.local_mean for layer in self.layers]).cpu().numpy()
+        variances = torch.cat([layer.local_var for layer in self.layers]).cpu().numpy()
         return BnStatistics(
             means=np.clip(means, -FLOAT16_MAX, FLOAT16_MAX).astype(np.float16),
             variances=np.clip(variances, 0.0, FLOAT16_MAX).astype(np.float16),
@@ -160,8 +160,8 @@ class CrossDeviceBnAdaptation:
 
     def running_statistics(self) -> tuple[np.ndarray, np.ndarray]:
         """The adapted running statistics, fp32 (C,) each, in layout order."""
-        means = torch.cat([layer.running_mean for layer in self.layers]).numpy().copy()
-        variances = torch.cat([layer.running_var for layer in self.layers]).numpy().copy()
+        means = torch.cat([layer.running_mean for layer in self.layers]).cpu().numpy().copy()
+        variances = torch.cat([layer.running_var for layer in self.layers]).cpu().numpy().copy()
         return means, variances
 
     def use_peer_statistics(self, peers: Sequence[BnStatistics]) -> None:
@@ -175,8 +175,9 @@ class CrossDeviceBnAdaptation:
                 )
             means = np.split(peer.means.astype(np.float32), self._splits)
             variances = np.split(peer.variances.astype(np.float32), self._splits)
-            for slot, mean, var in zip(per_layer, means, variances):
-                slot.append((torch.from_numpy(mean), torch.from_numpy(var)))
+            for slot, layer, mean, var in zip(per_layer, self.layers, means, variances):
+                device = layer.running_mean.device  # where the model runs (`--torch-device`)
+                slot.append((torch.from_numpy(mean).to(device), torch.from_numpy(var).to(device)))
         for layer, stats in zip(self.layers, per_layer):
             layer.peer_statistics = stats
 

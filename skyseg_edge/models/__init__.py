@@ -6,13 +6,15 @@
 
 Also: fp16 checkpoints with metadata (`save_checkpoint`, `load_checkpoint`), the shipped ones
 (`DEFAULT_WEIGHTS`), the BN layout the followers' BN-stat messages rely on (`bn_layout`), FLOPs
-(`count_flops`) and a model's sizes and speed (`describe`).
+(`count_flops`), a model's sizes and speed (`describe`) and the torch device it runs on
+(`torch_device`).
 """
 
 from skyseg_edge.models.base import SegmentationOutput
 from skyseg_edge.models.bn import BnLayout, bn_layout
 from skyseg_edge.models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from skyseg_edge.models.deeplab import IMAGE_POOLING_BN
+from skyseg_edge.models.device import torch_device
 from skyseg_edge.models.summary import describe
 from skyseg_edge.models.factory import MODEL_NAMES, create, family
 from skyseg_edge.models.flops import count_flops
@@ -36,4 +38,5 @@ __all__ = [
     "image_to_tensor",
     "load_checkpoint",
     "save_checkpoint",
+    "torch_device",
 ]
