@@ -31,11 +31,14 @@ from skyseg_edge.emulation.link import Transfer
 _MS_PER_S = 1000.0
 
 
-class Pace(enum.StrEnum):
+class Pace(str, enum.Enum):
     """`off`: run as fast as the host can; `realtime`: each stage lasts at least its device time."""
 
     OFF = "off"
     REALTIME = "realtime"
+
+    def __str__(self) -> str:  # the value, as the command line writes it
+        return self.value
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ _BITS_PER_BYTE = 8
 _MS_PER_S = 1000.0
 
 
-class Sharing(enum.StrEnum):
+class Sharing(str, enum.Enum):
     """Which transmitters one message occupies (module docstring)."""
 
     LINK = "link"
