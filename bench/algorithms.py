@@ -10,13 +10,13 @@ Targets: selection under 5 ms, fusion under 10 ms.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
 import numpy as np
 import torch
 
+from skyseg_edge.arguments import STDOUT, add_json_argument, write_json_output
 from skyseg_edge.fusion import Refinement, fuse_refinements
 from skyseg_edge.models import create, image_to_tensor
 from skyseg_edge.selection import TOKEN_SCORES, cell_scores, top_k_cells
@@ -99,13 +99,13 @@ def markdown(results: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
-    parser.add_argument("--json", help="also write the figures to this file")
+    add_json_argument(parser, "the figures too (-: only the JSON)")
     args = parser.parse_args()
     results = run(quick=args.quick)
-    print(markdown(results))
+    if args.json != STDOUT:
+        print(markdown(results))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+        write_json_output(args.json, results)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.harness import Options
+from skyseg_edge.arguments import THREADS_HELP
+from skyseg_edge.emulation import set_compute_threads
 
 NAME = "corruptions"
 TITLE = "Corruptions: ours against the imagecorruptions reference"
@@ -204,15 +206,13 @@ def main(argv: list[str] | None = None) -> int:
         "--size", default=f"{SIZE_HW[1]}x{SIZE_HW[0]}", help="image size WIDTHxHEIGHT (default: the leader's)"
     )
     parser.add_argument("--quick", action="store_true", help="2 images, 1 draw, severities 1, 3, 5")
-    parser.add_argument("--threads", type=int, default=1, help="OpenCV threads (default: 1)")
+    parser.add_argument("--threads", type=int, default=1, help=f"{THREADS_HELP} (default: 1)")
     parser.add_argument(
         "--corruptions", default=",".join(CORRUPTIONS), help="comma-separated subset (default: snow,fog,frost)"
     )
     args = parser.parse_args(argv)
     names = [n for n in args.corruptions.split(",") if n]
-    import cv2
-
-    cv2.setNumThreads(args.threads)
+    set_compute_threads(args.threads)
     w, h = (int(v) for v in args.size.lower().split("x"))
     scenes, draws, severities = settings(args.quick, args.scenes, args.draws)
     images = clean_images(scenes, (h, w))

@@ -143,7 +143,7 @@ def fly(mission: Mission, options: Options, suite: str) -> Flown:
         sys.executable, "-m", "skyseg_edge", "swarm", "--quiet", "--no-pictures",
         "--followers", str(mission.followers), "--frames", str(mission.frames), "--out", str(out_dir),
         "--grid", f"{grid[0]}x{grid[1]}", "--camera", mission.camera,
-        "--device", mission.device, "--link", mission.link,
+        "--board", mission.device, "--link", mission.link,
         "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
         "--scene-cache", str(options.runs_dir / "scenes"),
         "--deadline-ms", str(DEADLINE_MS), "--peer-wait-ms", str(PEER_WAIT_MS),

@@ -1,6 +1,6 @@
 """Runtime overhead per frame: everything but model inference, on loopback without emulation.
 
-Missions L-F, L-2F, L-3F with `--device host --link ideal` (device time = wall time, no link
+Missions L-F, L-2F, L-3F with `--board host --link ideal` (device time = wall time, no link
 model). Per frame, on the wall clock (`missions.critical_path`):
 
     model inference = leader_inference + upsample                 (leader: logits, then labels +
@@ -84,7 +84,7 @@ def markdown(result: dict) -> str:
     publish = transit["publish_to_decoded"]
     height, width = transit["hw"]
     return "\n\n".join([
-        f"`--device host --link ideal`, {result['frames']} frames per mission after {result['warmup_frames']} "
+        f"`--board host --link ideal`, {result['frames']} frames per mission after {result['warmup_frames']} "
         f"warm-up frame(s). Overhead = e2e - model inference of the critical path (target <= "
         f"{result['target_pct']:g}% of e2e, p50 over frames).",
         markdown_table(["mission", "e2e p50 ms", "model inference p50 ms", "of which follower (mean) ms",

@@ -1,6 +1,6 @@
 """Zenoh against a plain TCP socket between two processes on loopback, and our result's transit.
 
-    python -m bench.transport [--quick] [--json PATH]      (or: python -m bench transport [--quick])
+    python -m bench.transport [--quick] [--json PATH|-]    (or: python -m bench transport [--quick])
 
 Payloads: 100 B (a control message), 71,488 B (BN stats of the paper's follower) and 1,440,000 B
 (a 600x400 refinement result). For each transport, an echo server runs in a child process:
@@ -22,7 +22,6 @@ thread, results sent every 20 ms so none waits behind another.
 from __future__ import annotations
 
 import argparse
-import json
 import queue
 import select
 import socket
@@ -30,11 +29,11 @@ import struct
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from bench.harness import REPO_ROOT, Options, machine_info, machine_line
+from skyseg_edge.arguments import STDOUT, add_json_argument, write_json_output
 from skyseg_edge.protocol import RefinementResult
 import zenoh
 
@@ -426,16 +425,17 @@ def serve(args: list[str]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.transport", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer round trips (under a minute)")
-    parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
+    add_json_argument(parser, "the results too (-: only the JSON)")
     parser.add_argument("--serve", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.serve:
         serve(args.serve)
         return
     result = run(quick=args.quick)
-    print(machine_line(result["machine"]) + "\n\n" + markdown(result))
+    if args.json != STDOUT:
+        print(machine_line(result["machine"]) + "\n\n" + markdown(result))
     if args.json:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        write_json_output(args.json, result)
 
 
 if __name__ == "__main__":

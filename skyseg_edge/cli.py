@@ -15,19 +15,20 @@ How a command ends, in one place (`main`):
 | 128 + N | stopped by signal N (130: Ctrl-C; a node's graceful stop on a first signal exits 0) | |
 
 An unexpected exception is one line `error: <type>: <message> (run with -v for the traceback)`;
-with `skyseg-edge -v COMMAND` (or a command's own `-v` / `--verbose`) every failure propagates
-and Python prints the traceback.
+with `--log-level debug` (`-v`, before or after the command) every failure propagates and Python
+prints the traceback. `main` sets up the log of every command at its `--log-level` (stderr).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import signal
 import sys
 
 from skyseg_edge import __version__
-from skyseg_edge.arguments import CommandError, UsageError
+from skyseg_edge.arguments import CommandError, UsageError, add_log_level_arguments, log_level
 
 #: Subcommands in the order `--help` lists them; each is `skyseg_edge.commands.<module>`.
 COMMANDS: dict[str, str] = {
@@ -66,8 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    parser.add_argument("-v", "--verbose", dest="_traceback", action="store_true",
-                        help="print the traceback of a failure (the node commands also take -v after the command)")
+    add_log_level_arguments(parser)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(f"skyseg_edge.commands.{module_name}")
@@ -79,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         module.add_arguments(sub)
+        add_log_level_arguments(sub)
         sub.set_defaults(_run=module.run, _command_parser=sub)
     parser.set_defaults(_parser=parser)
     return parser
@@ -90,7 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    verbose = args._traceback or bool(getattr(args, "verbose", False))
+    level = log_level(args)
+    logging.basicConfig(level=level.upper(), format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    verbose = level == "debug"
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or the swarm launcher's Interrupted

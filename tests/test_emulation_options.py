@@ -14,7 +14,7 @@ def test_command_line_options(capsys):
     add_emulation_arguments(parser)
     settings = EmulationSettings.from_args(
         parser.parse_args(
-            ["--device", "tx2-maxq", "--link", "rate=24mbit,shared=no", "--pace", "realtime", "--cores", "0-1"]
+            ["--board", "tx2-maxq", "--link", "rate=24mbit,shared=no", "--pace", "realtime", "--cores", "0-1"]
         )
     )
     assert (settings.device.name, settings.link.rate_bit_s, settings.link.sharing) == ("tx2-maxq", 24e6, "link")

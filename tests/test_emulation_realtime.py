@@ -47,7 +47,7 @@ def host_excess_ms(record: dict) -> float:
 
 @pytest.mark.parametrize("link", ["wifi-a2a", "rate=12mbit,latency=20ms"])
 def test_in_real_time_the_wall_clock_takes_what_the_device_clock_says(tmp_path, weights, link):
-    paced, records, _ = fly(tmp_path / "paced", weights, "--device", BOARD, "--link", link, "--pace", "realtime")
+    paced, records, _ = fly(tmp_path / "paced", weights, "--board", BOARD, "--link", link, "--pace", "realtime")
     transit = paced["latency_ms"]["result_transit"]
     assert transit["p50"] == pytest.approx(transit["device_p50"], rel=0.10), transit
     # This host's follower (DeepLabv3+ at 600x400 on one core) is slower than a TX2 at MAXQ: but
@@ -55,7 +55,7 @@ def test_in_real_time_the_wall_clock_takes_what_the_device_clock_says(tmp_path, 
     for record in records:
         e2e = record["stages"]["e2e"]
         assert e2e["wall_ms"] - host_excess_ms(record) == pytest.approx(e2e["device_ms"], rel=0.15), record["stages"]
-    unpaced, _, _ = fly(tmp_path / "unpaced", weights, "--device", BOARD, "--link", link)
+    unpaced, _, _ = fly(tmp_path / "unpaced", weights, "--board", BOARD, "--link", link)
     transit = unpaced["latency_ms"]["result_transit"]
     assert transit["p50"] < 0.5 * transit["device_p50"], "without real time the radio is loopback on the wall clock"
 
@@ -63,7 +63,7 @@ def test_in_real_time_the_wall_clock_takes_what_the_device_clock_says(tmp_path, 
 def test_a_deadline_shorter_than_the_transit_degrades_the_same_frames_in_real_time_or_not(tmp_path, weights):
     # At 4 Mbit/s a 1.44 MB result takes about 2.9 s on the radio: a 2 s deadline is missed on
     # the device clock, though without real time the result reaches this host well within 2 s.
-    options = ["--device", BOARD, "--link", "rate=4mbit,latency=20ms", "--deadline-ms", "2000"]
+    options = ["--board", BOARD, "--link", "rate=4mbit,latency=20ms", "--deadline-ms", "2000"]
     unpaced_summary, unpaced, _ = fly(tmp_path / "unpaced", weights, *options, frames=3)
     _, paced, _ = fly(tmp_path / "paced", weights, *options, "--pace", "realtime", frames=3)
     assert [r["degraded"] for r in paced] == [r["degraded"] for r in unpaced] == [True] * 3
@@ -74,7 +74,7 @@ def test_a_deadline_shorter_than_the_transit_degrades_the_same_frames_in_real_ti
 
 
 def test_overruns_are_counted_and_shown_when_the_host_cannot_keep_up(tmp_path, weights):
-    summary, records, printed = fly(tmp_path, weights, "--device", "tx2-maxn", "--pace", "realtime",
+    summary, records, printed = fly(tmp_path, weights, "--board", "tx2-maxn", "--pace", "realtime",
                                     followers=3, frames=2)
     overruns = summary["overruns"]
     assert overruns["frames"] == sum(1 for r in records if r["overrun_stages"]) > 0

@@ -25,7 +25,7 @@ def fly(out, weights, link):
     leader, follower = weights
     completed = subprocess.run(
         skyseg("swarm", "--followers", "3", "--frames", "2", "--out", str(out), "--quiet", "--no-pictures",
-               "--device", "tx2-maxn", "--link", link,
+               "--board", "tx2-maxn", "--link", link,
                "--leader-weights", str(leader), "--follower-weights", str(follower)),
         capture_output=True, text=True, timeout=240,
     )

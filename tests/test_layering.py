@@ -17,7 +17,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "skyseg_edge"
 ALLOWED: dict[str, set[str]] = {
     "__init__": set(),
     "atomic": set(),
-    "arguments": set(),
+    "arguments": {"atomic"},
     "progress": set(),
     "provenance": set(),
     "protocol": set(),
@@ -27,7 +27,7 @@ ALLOWED: dict[str, set[str]] = {
     "adapt": {"models", "protocol"},
     "selection": {"data"},
     "fusion": set(),
-    "emulation": {"models", "protocol", "data", "atomic"},
+    "emulation": {"arguments", "models", "protocol", "data", "atomic"},
     "config": {"arguments", "data", "fusion", "selection"},
     "world": {"atomic", "config", "data"},
     "pipeline": {"adapt", "config", "data", "fusion", "models", "selection"},

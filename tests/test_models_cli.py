@@ -24,7 +24,7 @@ def json_rows():
 
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        assert main(["models", "--size", "96x64", "--classes", "23", "--threads", "2", "--runs", "1", "--json"]) == 0
+        assert main(["models", "--size", "96x64", "--classes", "23", "--threads", "2", "--runs", "1", "--json", "-"]) == 0
     return json.loads(out.getvalue())
 
 

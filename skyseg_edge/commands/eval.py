@@ -12,7 +12,8 @@ in the SDD setting):
   fusion      Seg_Rep, Seg_Prob, Hyb_Rep, Hyb_Prob (at L-3F)
   weights     stage weights (0.1,0.2,0.3,0.4), (0.25 x4), (0.4,0.3,0.2,0.1) (at L-F)
 
-and the claims they should show; writes the JSON document (--json) and a PNG beside it.
+and the claims they should show; writes the JSON document (--json PATH) and a PNG beside it
+(`--json -`: the document on standard output in place of the tables, and no PNG).
 `--quick` is a smoke-sized run. `--token-scores` instead compares the per-token attention scores
 at L-F on the validation split (the choice of the default is never made on the test split).
 
@@ -25,10 +26,9 @@ Examples:
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from skyseg_edge.arguments import positive_int
+from skyseg_edge.arguments import STDOUT, THREADS_HELP, add_json_argument, positive_int, write_json_output
 from skyseg_edge.data import WEATHERS
 
 HELP = "reproduce the paper's evaluation tables (overall, adaptation, followers, selectors, fusion, weights)"
@@ -70,8 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--severity", type=int, default=5, choices=range(1, 6), metavar="1-5",
                         help="corruption severity (default: %(default)s, the paper's SDD-C)")
     parser.add_argument("--seed", type=int, default=0, help="seed of captures and random selection (default: 0)")
-    parser.add_argument("--json", default=None, metavar="OUT",
-                        help=f"JSON document; the figure goes beside it as .png (default: {DEFAULT_JSON})")
+    add_json_argument(parser, f"the document, the figure beside it as .png (default: {DEFAULT_JSON})")
     parser.add_argument("--quick", action="store_true",
                         help=f"smoke-sized run: {QUICK_FRAMES} frames, {','.join(QUICK_WEATHERS)}")
     parser.add_argument("--token-scores", action="store_true",
@@ -80,7 +79,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--follower-weights", default="", help="DeepLabv3+ follower checkpoint (default: the shipped one)")
     parser.add_argument("--follower-segformer-weights", default="",
                         help="SegFormer-B1 follower checkpoint, also the single-UAV SegFormer-B1 (default: the shipped one)")
-    parser.add_argument("--threads", type=positive_int, default=None, help="torch threads (default: torch's, all cores)")
+    parser.add_argument("--threads", type=positive_int, default=None,
+                        help=f"{THREADS_HELP} (default: the libraries' own, all cores)")
     parser.add_argument("--scene-cache", default="", help="keep generated scenes in this folder (default: a temporary one)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -104,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from skyseg_edge.data import DatasetError
+    from skyseg_edge.emulation import set_compute_threads
     from skyseg_edge.evaluation import (
         TABLES,
         TOKEN_SCORE_TABLE,
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     if args.token_scores and split != "val":
         raise SystemExit("error: --token-scores chooses a default: run it on the validation split (--split val)")
     if args.threads:
-        torch.set_num_threads(args.threads)
+        set_compute_threads(args.threads)
     tables = (TOKEN_SCORE_TABLE,) if args.token_scores else TABLES
     settings = EvaluationSettings(
         dataset=args.dataset,
@@ -144,12 +145,13 @@ def run(args: argparse.Namespace) -> int:
     rows = build_tables(tables, evaluation.results, model_names=evaluation.model_names, setup=evaluation.setup,
                         log=evaluation.log)
     found = [] if args.token_scores else claims(rows)
-    print(markdown(evaluation, rows, found))
-
-    json_path = Path(args.json or (DEFAULT_TOKEN_SCORES_JSON if args.token_scores else DEFAULT_JSON))
-    json_path.parent.mkdir(parents=True, exist_ok=True)
     doc = document(evaluation, rows, found, weights=weights, threads=torch.get_num_threads(), quick=args.quick)
-    json_path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    if args.json == STDOUT:
+        write_json_output(STDOUT, doc, allow_nan=False)
+        return 0
+    print(markdown(evaluation, rows, found))
+    json_path = Path(args.json or (DEFAULT_TOKEN_SCORES_JSON if args.token_scores else DEFAULT_JSON))
+    write_json_output(str(json_path), doc, allow_nan=False)
     columns = weather_columns(settings.weathers) + ([MEAN] if set(settings.weathers) - {"clean"} else [])
     titles = {table.key: table.title for table in tables}
     figure_keys = ("token_scores",) if args.token_scores else ("overall", "adaptation")

@@ -20,7 +20,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", help="write this follower's counters here (JSON) when it stops")
     parser.add_argument("--bn-max-age", type=int, default=1,
                         help="peer BN statistics older than this many frames are dropped (default: %(default)s)")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log every event")
     add_node_arguments(parser)
 
 
@@ -37,18 +36,18 @@ def run(args: argparse.Namespace) -> int:
 
     from skyseg_edge.nodes.admission import payload_limits
     from skyseg_edge.nodes.follower import FollowerNode
-    from skyseg_edge.nodes.runtime import configure_logging, load_weights, node_context, node_radio, open_transport
+    from skyseg_edge.nodes.runtime import load_weights, node_context, node_radio, open_transport
     from skyseg_edge.pipeline import FollowerModel
     from skyseg_edge.transport import stop_on_signals
     from skyseg_edge.transport.keys import node_name
 
-    configure_logging(args.verbose)
     name = node_name("follower", args.id)
     radio = node_radio(args, name)
     # The transport opens and claims the id before the models load: a duplicate fails at once.
     with stop_on_signals(stop=stop), open_transport(args, "follower", args.id, radio) as transport:
         context = node_context(args, radio)
-        model = FollowerModel(load_weights(context.config.follower_weights, "follower"), adapt=context.config.adapt)
+        model = FollowerModel(load_weights(context.config.follower_weights, "follower"), adapt=context.config.adapt,
+                              device=args.torch_device)
         transport.limit_payloads(payload_limits(context.world, model.bn.layout.total_channels if model.bn else None))
         node = FollowerNode(args.id, context.world, model, transport, context.clock,
                             config=context.config, peer_wait_ms=args.peer_wait_ms, max_age_frames=args.bn_max_age)

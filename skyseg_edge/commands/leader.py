@@ -18,7 +18,6 @@ HELP = "run the leader UAV process"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_size_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log every event")
     add_node_arguments(parser)
 
 
@@ -43,17 +42,17 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.nodes.admission import payload_limits
     from skyseg_edge.nodes.leader import LeaderNode
     from skyseg_edge.nodes.records import summarise
-    from skyseg_edge.nodes.runtime import configure_logging, load_weights, node_context, node_radio, open_transport
+    from skyseg_edge.nodes.runtime import load_weights, node_context, node_radio, open_transport
     from skyseg_edge.pipeline import LeaderModel
     from skyseg_edge.transport import stop_on_signals
 
-    configure_logging(args.verbose)
     out_dir = Path(args.out)
     radio = node_radio(args, "leader")
     # The transport opens (its port) and claims the leader's id before the models load.
     with stop_on_signals(stop=stop), open_transport(args, "leader", 0, radio) as transport:
         context = node_context(args, radio)
-        model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt)
+        model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt,
+                            device=args.torch_device)
         transport.limit_payloads(payload_limits(context.world, bn_channels=None))
         node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                           frames=args.frames, followers=args.followers, deadline_ms=args.deadline_ms,

@@ -3,15 +3,22 @@
 One row per model at the given input size: parameters, fp16 checkpoint bytes, BatchNorm layers
 and channels, LayerNorm layers, GFLOPs (2 per multiply-add, the published computation), the
 logits shape, SegFormer's stage token grids, and the median latency of several batch-1 forward
-passes with the given number of torch threads. `--json` prints a JSON list of objects instead.
+passes with the given number of compute threads. `--json PATH` writes a JSON list of objects
+instead (`--json -`: on standard output, in place of the table).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 
-from skyseg_edge.arguments import positive_int, size_type
+from skyseg_edge.arguments import (
+    STDOUT,
+    THREADS_HELP,
+    add_json_argument,
+    positive_int,
+    size_type,
+    write_json_output,
+)
 
 HELP = "list the segmentation models: size, BN layout, FLOPs, output shape, CPU latency"
 
@@ -33,10 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--classes", type=positive_int, default=DEFAULT_CLASSES,
                         help=f"number of classes (default {DEFAULT_CLASSES})")
     parser.add_argument("--threads", type=positive_int, default=DEFAULT_THREADS,
-                        help=f"torch threads (default {DEFAULT_THREADS})")
+                        help=f"{THREADS_HELP} (default {DEFAULT_THREADS})")
     parser.add_argument("--runs", type=positive_int, default=DEFAULT_RUNS,
                         help=f"timed forward passes per model, after one warm-up (default {DEFAULT_RUNS})")
-    parser.add_argument("--json", action="store_true", help="print a JSON list of objects instead of a table")
+    add_json_argument(parser, "the rows (a list of objects) instead of printing the table", bare=True)
 
 
 def format_table(rows: list[dict], size_hw: tuple[int, int], threads: int) -> str:
@@ -63,11 +70,15 @@ def format_table(rows: list[dict], size_hw: tuple[int, int], threads: int) -> st
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
+    from skyseg_edge.emulation import set_compute_threads
     from skyseg_edge.models import MODEL_NAMES, describe
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     rows = [describe(name, args.size, args.classes, args.runs) for name in MODEL_NAMES]
-    print(json.dumps(rows, indent=2) if args.json else format_table(rows, args.size, args.threads))
+    if args.json is None:
+        print(format_table(rows, args.size, args.threads))
+        return 0
+    write_json_output(args.json, rows)
+    if args.json != STDOUT:
+        print(f"wrote {args.json}")
     return 0

@@ -19,7 +19,7 @@ import json
 import time
 from pathlib import Path
 
-from skyseg_edge.arguments import size_type
+from skyseg_edge.arguments import THREADS_HELP, positive_int, size_type
 
 HELP = "generate synthetic aerial scenes (images, labels, metadata, preview)"
 
@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="scenes on the preview sheet (default: 8, 0: none)",
     )
     parser.add_argument(
-        "--threads", type=int, default=1, help="OpenCV threads (default: 1, the one-core timing)"
+        "--threads", type=positive_int, default=1, help=f"{THREADS_HELP} (default: 1, the one-core timing)"
     )
 
 
@@ -101,10 +101,11 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.data.datasets import SYNTHETIC_SPLITS
     from skyseg_edge.data.files import write_label_png
     from skyseg_edge.data.scenes import DEFAULT_SCENE_HW, SCENE_GSD_M, generate_scene
+    from skyseg_edge.emulation import set_compute_threads
 
     if args.count < 0 or args.seed < 0 or args.start < 0:
         raise SystemExit("skyseg-edge scenes: --count, --seed and --start must be non-negative")
-    cv2.setNumThreads(args.threads)
+    set_compute_threads(args.threads)
     size_hw = args.size or DEFAULT_SCENE_HW
     (args.out / "images").mkdir(parents=True, exist_ok=True)
     (args.out / "labels").mkdir(parents=True, exist_ok=True)
@@ -176,6 +177,6 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{len(times_ms)} scenes, generation {np.mean(times_ms):.0f} ms mean, {np.max(times_ms):.0f} ms max "
             f"wall clock; {np.mean(cpu_ms):.0f} ms mean, {np.max(cpu_ms):.0f} ms max CPU "
-            f"({args.threads} OpenCV thread(s))"
+            f"({args.threads} compute thread(s))"
         )
     return 0

@@ -22,7 +22,6 @@ HELP = "fly a mission with a local swarm (leader + followers as processes)"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_size_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument("-v", "--verbose", action="store_true", help="the children log every event")
     add_node_arguments(parser, zenoh=False)
 
 
@@ -31,6 +30,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from skyseg_edge.arguments import log_level
     from skyseg_edge.config import mission_config_from_args
     from skyseg_edge.nodes.interrupts import StopSignals
     from skyseg_edge.nodes.options import check_node_arguments
@@ -45,11 +45,10 @@ def run(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, scene_cache=str(out_dir / "scenes"))
     world = mission_world(config)
     frames = range(config.first_scene, config.first_scene + args.frames)
-    shared = [*config.to_args(), "--device", args.device.name, "--link", args.link.name,
-              "--link-seed", str(args.link_seed), "--pace", str(args.pace),
-              "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms)]
-    if args.verbose:
-        shared.append("--verbose")
+    shared = [*config.to_args(), "--torch-device", args.torch_device, "--board", args.board.name,
+              "--link", args.link.name, "--link-seed", str(args.link_seed), "--pace", str(args.pace),
+              "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms),
+              "--log-level", log_level(args)]  # the children log as the launcher does
     leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
     plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
                      leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads)

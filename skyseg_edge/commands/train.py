@@ -4,7 +4,7 @@ Roles: `leader` (SegFormer-B1 on 600x400 leader views), `follower` (DeepLabv3+ /
 600x400 follower views of one 2x2 cell), `follower-segformer` (SegFormer-B1 on follower views,
 for the Seg_* fusion variants). `all` trains the three in turn. Views are rendered once into
 --cache-dir; the training state is saved to --work-dir every --checkpoint-every steps, and
---resume carries on from it. The checkpoint lands in the package's weights/ unless --out says
+--resume carries on from it. The checkpoint lands in the package's weights/ unless --output says
 otherwise, with the LN/BN source statistics that adaptation starts from.
 """
 
@@ -16,7 +16,7 @@ import json
 import shlex
 import sys
 
-from skyseg_edge.arguments import size_type
+from skyseg_edge.arguments import THREADS_HELP, add_deprecated_spelling, positive_int, size_type
 
 HELP = "train the leader / follower models on synthetic scenes"
 
@@ -40,31 +40,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-scenes", type=int, help="validation scenes (default 24)")
     parser.add_argument("--val-every", type=int, help="validate every N steps (default 250)")
     parser.add_argument("--checkpoint-every", type=int, help="save the resumable state every N steps (default 100)")
-    parser.add_argument("--threads", type=int, help="torch threads (default 2)")
+    parser.add_argument("--threads", type=positive_int, help=f"{THREADS_HELP} (default 2)")
     parser.add_argument("--cache-dir", help="where rendered views are kept (default .cache/views)")
     parser.add_argument("--work-dir", help="where the resumable state is kept (default .cache/train)")
-    parser.add_argument("--out", help="checkpoint path (default: the package's weights/ file of the role)")
+    parser.add_argument("--output", metavar="FILE",
+                        help="checkpoint file (default: the package's weights/ file of the role)")
+    # --out until 0.1; everywhere else --out is a folder.
+    add_deprecated_spelling(parser, "--out", "--output", dest="output")
     parser.add_argument("--resume", action="store_true", help="carry on from the saved state of --work-dir")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
+    from skyseg_edge.emulation import set_compute_threads
     from skyseg_edge.training import TrainConfig, train
 
     overrides = {
         "steps": args.steps, "batch_size": args.batch_size, "crop_hw": args.crop, "lr": args.lr,
         "seed": args.seed, "train_scenes": args.train_scenes, "val_scenes": args.val_scenes,
         "val_every": args.val_every, "checkpoint_every": args.checkpoint_every, "threads": args.threads,
-        "cache_dir": args.cache_dir, "work_dir": args.work_dir, "out": args.out,
+        "cache_dir": args.cache_dir, "work_dir": args.work_dir, "out": args.output,
     }
     roles = list(ROLE_DEFAULTS) if args.role == "all" else [args.role]
-    if args.out and len(roles) > 1:
-        print("error: --out names one file; train one role at a time with it", file=sys.stderr)
+    if args.output and len(roles) > 1:
+        print("error: --output names one file; train one role at a time with it", file=sys.stderr)
         return 2
     command = "skyseg-edge " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     for role in roles:
         values = {**ROLE_DEFAULTS[role], **{k: v for k, v in overrides.items() if v is not None}}
         config = dataclasses.replace(TrainConfig(role=role), **values)
+        set_compute_threads(config.threads)
         summary = train(config, resume=args.resume, show_progress=not args.quiet, command=command)
         print(json.dumps({k: summary[k] for k in ("role", "model", "steps", "train_time_s", "val_miou")}))
         print(f"wrote {config.output_path}")

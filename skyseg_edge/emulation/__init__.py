@@ -2,10 +2,10 @@
 
 Each UAV process keeps two clocks. The wall clock is what this machine took; the device clock
 (`DeviceClock`) is what a TX2 on a UAV radio would have taken: forward passes advance it by the
-device profile's FLOP-calibrated latency (`DeviceProfile`, `--device`), messages by the link
+device profile's FLOP-calibrated latency (`DeviceProfile`, `--board`), messages by the link
 model (`LinkModel`, `--link`), and a received message moves it to the message's delivery time.
 
-- `device`: device profiles and the latency model; `flops_table` the stored FLOP counts,
+- `device`: device profiles (the boards of `--board`) and the latency model; `flops_table` the stored FLOP counts,
   `calibrate` counts them and predicts the paper's figures (`python -m bench flops`,
   `python -m bench calibration`).
 - `clock`: `DeviceClock`, `StageTime`, `FrameTimes`, pacing.
@@ -13,7 +13,7 @@ model (`LinkModel`, `--link`), and a received message moves it to the message's 
   compares the model with a tbf-shaped link); `radio` one node's side of it (the Transport
   applies it, on the wall clock too under `--pace realtime`).
 - `frame`: a frame's device-clock critical path, and a model-only prediction of one frame.
-- `throttle`: torch threads, core pinning, spreading processes over cores.
+- `throttle`: compute threads (torch and OpenCV), core pinning, spreading processes over cores.
 - `options`: the command-line options.
 
 Importing this package needs neither torch nor zenoh.
@@ -42,6 +42,7 @@ from skyseg_edge.emulation.throttle import (
     CpuShare,
     apply_cpu_share,
     pin_to_cores,
+    set_compute_threads,
     spread_processes,
     thread_environment,
 )
@@ -67,6 +68,7 @@ __all__ = [
     "add_emulation_arguments",
     "apply_cpu_share",
     "pin_to_cores",
+    "set_compute_threads",
     "critical_path_ms",
     "get_device_profile",
     "model_gflops",

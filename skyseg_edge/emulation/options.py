@@ -7,6 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
+from skyseg_edge.arguments import THREADS_HELP, add_deprecated_spelling, positive_int
 from skyseg_edge.emulation.clock import Pace
 from skyseg_edge.emulation.device import DEFAULT_DEVICE, DEVICE_PROFILES, DeviceProfile, get_device_profile
 from skyseg_edge.emulation.link import DEFAULT_LINK, LINK_PROFILES, LinkProfile, parse_link_profile
@@ -40,15 +41,17 @@ def _cores_here(text: str) -> tuple[int, ...]:
 def add_emulation_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("emulation")
     group.add_argument(
-        "--device",
+        "--board",
         type=_argument_type(get_device_profile),
         default=get_device_profile(DEFAULT_DEVICE),
         metavar="NAME",
         help=(
-            f"emulated onboard computer: {', '.join(DEVICE_PROFILES)} "
-            f"(default {DEFAULT_DEVICE}; host: device time = wall time)"
+            f"emulated onboard computer, whose clock the device times follow: {', '.join(DEVICE_PROFILES)} "
+            f"(default {DEFAULT_DEVICE}; host: device time = wall time). Where the models compute is --torch-device"
         ),
     )
+    # The name of --board until 0.1: read by every ML user as a torch device.
+    add_deprecated_spelling(group, "--device", "--board", dest="board", type=_argument_type(get_device_profile))
     group.add_argument(
         "--link",
         type=_argument_type(parse_link_profile),
@@ -70,9 +73,9 @@ def add_emulation_arguments(parser: argparse.ArgumentParser) -> None:
         help=("realtime: every stage lasts at least its device time and every message its modelled transit "
               "on the wall clock, so deadlines and waits meet the radio's speeds (default off). If the host "
               "cannot keep up (overruns in the summary), run fewer processes per core (--cores), or a slower "
-              "--device profile such as tx2-maxq"),
+              "--board profile such as tx2-maxq"),
     )
-    group.add_argument("--threads", type=int, metavar="N", help="torch compute threads of this process")
+    group.add_argument("--threads", type=positive_int, metavar="N", help=THREADS_HELP)
     group.add_argument(
         "--cores", type=_argument_type(_cores_here), default=(), metavar="LIST", help="pin to cores, e.g. 0,1"
     )
@@ -89,4 +92,4 @@ class EmulationSettings:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> EmulationSettings:
-        return cls(args.device, args.link, args.link_seed, args.pace, args.threads, args.cores)
+        return cls(args.board, args.link, args.link_seed, args.pace, args.threads, args.cores)

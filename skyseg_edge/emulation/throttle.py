@@ -1,4 +1,4 @@
-"""CPU throttling per process: a fixed torch thread count and optional core pinning.
+"""CPU throttling per process: a fixed compute thread count (torch and OpenCV) and optional core pinning.
 
 Every UAV process of a local swarm computes on the same host. Giving each a fixed share of the
 cores keeps one process from slowing the others unpredictably (DESIGN section 7):
@@ -87,12 +87,18 @@ def pin_to_cores(cores: Sequence[int]) -> None:
         os.sched_setaffinity(0, cores)
 
 
-def apply_cpu_share(share: CpuShare) -> None:
-    """Pin this process to `share.cores` (if any) and fix torch's compute threads.
-
-    torch is imported here, so that the emulation package itself doesn't need it.
-    """
-    pin_to_cores(share.cores)
+def set_compute_threads(threads: int) -> None:
+    """What `--threads` means in every command: torch's and OpenCV's compute threads of this
+    process. torch and OpenCV are imported here, so that the emulation package itself needs
+    neither."""
+    import cv2
     import torch
 
-    torch.set_num_threads(share.threads)
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+
+
+def apply_cpu_share(share: CpuShare) -> None:
+    """Pin this process to `share.cores` (if any) and fix its compute threads."""
+    pin_to_cores(share.cores)
+    set_compute_threads(share.threads)

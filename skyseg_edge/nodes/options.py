@@ -9,7 +9,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from skyseg_edge.arguments import UsageError, positive_float
+from skyseg_edge.arguments import UsageError, positive_float, torch_device_name
 from skyseg_edge.config import add_mission_arguments
 from skyseg_edge.data.datasets import DatasetError, open_dataset
 from skyseg_edge.emulation import add_emulation_arguments
@@ -30,10 +30,19 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
                             "before it starts the next (default: %(default)s)")
 
 
+def add_compute_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("compute")
+    group.add_argument("--torch-device", type=torch_device_name, default="cpu", metavar="DEVICE",
+                       help="where torch runs the node's model: cpu, cuda or cuda:N (default: %(default)s); "
+                            "the device clock follows --board either way")
+
+
 def add_node_arguments(parser: argparse.ArgumentParser, *, zenoh: bool = True) -> None:
-    """The option groups of a node process: mission, emulation, Zenoh and timing. The swarm
-    launcher takes them all but Zenoh (it chooses its children's endpoints) and passes them on."""
+    """The option groups of a node process: mission, compute, emulation, Zenoh and timing. The
+    swarm launcher takes them all but Zenoh (it chooses its children's endpoints) and passes
+    them on."""
     add_mission_arguments(parser)
+    add_compute_arguments(parser)
     add_emulation_arguments(parser)
     if zenoh:
         add_zenoh_arguments(parser)
@@ -71,7 +80,8 @@ def check_node_arguments(args: argparse.Namespace, command: str) -> None:
     """The values argparse cannot check alone, for `command` (`leader`, `follower` or `swarm`),
     before anything loads: the swarm name is one key chunk, the data set opens and holds the
     frames, the checkpoints and the Zenoh config file named exist, the output folders can be
-    written, a follower's id is one of the swarm's. Raises UsageError naming the option."""
+    written, a follower's id is one of the swarm's, this torch can use the --torch-device (torch
+    is imported for it only when that is not the CPU). Raises UsageError naming the option."""
     if command == "follower" and not 1 <= args.id <= args.followers:
         raise UsageError("--id", f"{args.id} is not a follower of this swarm: ids are 1..{args.followers} (--followers)")
     try:
@@ -101,3 +111,10 @@ def check_node_arguments(args: argparse.Namespace, command: str) -> None:
         check_writable_folder("--report", Path(args.report).parent)
     if args.scene_cache:
         check_writable_folder("--scene-cache", args.scene_cache)
+    if args.torch_device != "cpu":
+        from skyseg_edge.models import torch_device
+
+        try:
+            torch_device(args.torch_device)
+        except ValueError as error:
+            raise UsageError("--torch-device", str(error)) from None

@@ -10,7 +10,6 @@ as a `CommandError`: one line, exit code 1.
 from __future__ import annotations
 
 import argparse
-import logging
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,11 +34,6 @@ class NodeContext:
     world: World
     clock: DeviceClock
     radio: Radio
-
-
-def configure_logging(verbose: bool) -> None:
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
 
 
 def node_radio(args: argparse.Namespace, node: str) -> Radio:

@@ -321,5 +321,5 @@ def format_summary(summary: dict) -> str:
         stages = ", ".join(f"{stage} {count}" for stage, count in overruns["per_stage"].items())
         lines += ["", f"the host overran its device time in {overruns['frames']} of {summary['frames']} frames "
                       f"({stages}); the wall clock fell {overruns['wall_behind_device_ms']:.0f} ms behind the device "
-                      f"clock. To keep real time: fewer processes per core (--cores), or a slower --device profile."]
+                      f"clock. To keep real time: fewer processes per core (--cores), or a slower --board profile."]
     return "\n".join(lines)
