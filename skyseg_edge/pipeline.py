@@ -77,6 +77,13 @@ def _elapsed_ms(start: float) -> float:
     return (time.perf_counter() - start) * 1000.0
 
 
+def _finish(device: torch.device) -> None:
+    """Wait for what was queued on a GPU, so the inference's wall time is its own (a CPU runs it
+    at once)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def probabilities_and_labels(logits: torch.Tensor, out_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Logits (1, C, h, w) -> labels int16 (H, W) and their probability float32 (H, W) at out_hw.
 
@@ -150,6 +157,7 @@ def leader_forward(leader: LeaderModel, image: np.ndarray, *, fused_hw: tuple[in
     start = time.perf_counter()
     with torch.inference_mode():
         output = leader.model(image_to_tensor(image).to(leader.device), output_attentions=attention)
+    _finish(leader.device)
     inference_wall_ms = _elapsed_ms(start)
     start = time.perf_counter()
     coarse_labels, coarse_probabilities = probabilities_and_labels(output.logits, fused_hw)
@@ -264,6 +272,7 @@ def follower_step(follower: FollowerModel, image: np.ndarray, *, peers: Sequence
         follower.bn.use_peer_statistics(peers)
     with torch.inference_mode():
         output = follower.model(image_to_tensor(image).to(follower.device))
+    _finish(follower.device)
     timings["follower_inference_ms"] = _elapsed_ms(start)
     start = time.perf_counter()
     labels, probabilities = probabilities_and_labels(output.logits, image.shape[:2])
