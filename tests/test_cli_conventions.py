@@ -25,6 +25,8 @@ from skyseg_edge.cli import build_parser
     (["--log-level", "error", "leader", "-v"], "debug"),  # after the command, it wins
     (["-v", "train", "leader", "--log-level", "warning"], "warning"),
     (["deploy", "--log-level", "info", "health"], "info"),
+    (["deploy", "netns", "down", "-v"], "debug"),
+    (["deploy", "-v", "health", "--log-level", "error"], "error"),
     (["scenes", "--out", "x", "--log-level", "debug"], "debug"),
 ])
 def test_every_command_takes_the_log_level_and_v_is_debug(argv, level):

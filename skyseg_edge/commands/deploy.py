@@ -21,6 +21,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from skyseg_edge.arguments import add_log_level_arguments
+
 HELP = "run the compose swarm in network namespaces; container health check"
 
 DEFAULT_COMPOSE = "deploy/docker-compose.yml"
@@ -53,6 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     health.add_argument("--endpoint", action="append", metavar="ENDPOINT",
                         help="endpoint to check (repeatable; default: SKYSEG_ZENOH_LISTEN, else the "
                              "SKYSEG_ZENOH_CONFIG or ZENOH_CONFIG file's listen endpoints)")
+    for action in (up, down, health):  # the option of every command, also at the end of these
+        add_log_level_arguments(action)
 
 
 def run(args: argparse.Namespace) -> int:
