@@ -129,3 +129,11 @@ def test_realtime_pacing_makes_up_an_overrun_with_the_next_stages_slack():
     clock.receive(clock.now_ms() + 50.0)  # a message held until its delivery: in step again
     clock.advance(100.0, device_ms=150.0)
     assert sleep.slept_s[-1] == pytest.approx(0.050)
+
+
+def test_a_clock_pushed_far_ahead_can_be_set_back():
+    clock = DeviceClock(get_device_profile("tx2-maxn"))
+    clock.receive(1e300)  # a wrong stamp
+    assert clock.rewind(500.0) == pytest.approx(1e300)
+    assert clock.now_ms() == 500.0
+    assert clock.rewind(900.0) == 0.0 and clock.now_ms() == 500.0, "never forward"

@@ -136,6 +136,15 @@ class DeviceClock:
             self.lag_ms = 0.0
         return waited_ms
 
+    def rewind(self, to_ms: float) -> float:
+        """Set the clock back to `to_ms` (a clock a wrong stamp pushed far ahead: the only way it
+        ever goes back); the ms it went back."""
+        back_ms = max(0.0, self._now_ms - to_ms)
+        if back_ms > 0:
+            self._now_ms = to_ms
+            self.lag_ms = 0.0
+        return back_ms
+
     @contextmanager
     def stage(
         self,

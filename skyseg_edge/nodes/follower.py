@@ -46,6 +46,9 @@ POLL_S = 0.05
 #: Requests waiting to be served at most: the leader sends one per frame, and stops sending to
 #: a follower that misses a deadline, so a real follower has one or two waiting.
 MAX_PENDING_REQUESTS = 4
+#: How far (device ms) this follower's clock may be ahead of a request's delivery before it is
+#: set back to it: a follower is ahead of the leader only by its own work since its last request.
+CLOCK_RESET_MS = 30_000.0
 #: BN-statistic arrivals remembered for the device clock, oldest forgotten first.
 _BN_DELIVERIES_KEPT = 256
 
@@ -74,6 +77,8 @@ class FollowerNode:
         self.frames_without_peers = 0
         #: Waiting requests pushed out by newer ones (`MAX_PENDING_REQUESTS`).
         self.requests_superseded = 0
+        #: Times the device clock was set back to a request (`CLOCK_RESET_MS`).
+        self.clock_resets = 0
         self._leader_left = False
         layout = model.bn.layout if model.bn is not None else None
         self._bn_check = {"bn_fingerprint": layout.fingerprint, "bn_channels": layout.total_channels} if layout else {}
@@ -158,6 +163,13 @@ class FollowerNode:
 
     def _serve(self, request: PatchRequest, delivery: Delivery) -> None:
         times = FrameTimes()
+        if self.clock.now_ms() - delivery.delivery_device_ms > CLOCK_RESET_MS:
+            # A follower's clock follows the leader's requests, so it is never far ahead of one:
+            # a stamp (forged or wrong) pushed it there. Back in step, or every result is late.
+            back_ms = self.clock.rewind(delivery.delivery_device_ms)
+            self.clock_resets += 1
+            log.warning("device clock %.0f ms ahead of the leader's request of frame %d: set back",
+                        back_ms, request.frame_id)
         self.clock.receive(delivery.delivery_device_ms)
         times.add(stages.REQUEST_TRANSIT, StageTime(delivery.wall_transit_ms, delivery.device_transit_ms))
 
@@ -213,6 +225,7 @@ class FollowerNode:
             "frames": self.frames_done,
             "frames_without_peers": self.frames_without_peers,
             "requests_superseded": self.requests_superseded,
+            "clock_resets": self.clock_resets,
             "device_clock_ms": self.clock.now_ms(),
             **self.transport.counters.snapshot(),
         }
