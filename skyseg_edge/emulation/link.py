@@ -55,6 +55,9 @@ class Sharing(str, enum.Enum):
     RADIO = "radio"
     SWARM = "swarm"
 
+    def __str__(self) -> str:  # the value, as a link profile writes it
+        return self.value
+
 
 @dataclass(frozen=True)
 class LinkProfile:
