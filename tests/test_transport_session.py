@@ -107,13 +107,19 @@ def test_malformed_payloads_are_counted_and_dropped(leader_and_follower):
         junk.put(encode(small_result(4), swarm=SWARM, sender="follower-4"))  # follower 4 on 3's key
         junk.put(encode(small_result(3), swarm="other-swarm", sender="follower-3"))
         wrong_key.put(encode(small_result(3), swarm=SWARM, sender="follower-3"))
-        for _ in range(3):
+        junk.put(encode(small_result(3), swarm=SWARM, sender="leader"))  # a sender the key does not name
+        junk.put(encode(small_result(3), swarm=SWARM, sender="follower-3", sent_device_ms=1e308))
+        for _ in range(4):
             assert leader.decode(inbox.get(timeout=TIMEOUT_S)) is None
-        wait_until(lambda: leader.counters.snapshot()["malformed"].get("result") == 4)
+        last = inbox.get(timeout=TIMEOUT_S)
+        assert leader.decode(last, sent_before_device_ms=60_000.0) is None, "stamped beyond any real sender"
+        wait_until(lambda: leader.counters.snapshot()["malformed"].get("result") == 6)
     finally:
         session.close()
     assert inbox.empty()
     assert leader.counters.snapshot()["received"]["by_type"] == {}
+    rejected = leader.counters.snapshot()["rejected"]["result"]
+    assert rejected == {"key": 1, "sender": 2, "sent_device_ms": 1, "wire": 2}
 
 
 def test_a_full_inbox_drops_and_counts_instead_of_blocking(leader_and_follower):

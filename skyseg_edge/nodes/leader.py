@@ -47,6 +47,9 @@ from skyseg_edge.transport.keys import node_name
 log = logging.getLogger(__name__)
 
 POLL_S = 0.02
+#: How far past the leader's clock plus the deadline a result's device send stamp may be: a
+#: follower's clock follows the leader's requests, so a real result is never stamped beyond it.
+MAX_RESULT_LEAD_MS = 30_000.0
 #: Frames a silent follower goes without cells before it is given one again.
 SILENT_PROBE_FRAMES = 5
 
@@ -145,7 +148,9 @@ class LeaderNode:
     def _decode_result(self, item, frame_id: int) -> Delivery | None:
         """A result checked against frame `frame_id`; a silent follower that sent it answers again."""
         delivery = self.transport.decode(item, num_classes=self.model.num_classes,
-                                         admit=functools.partial(check_result, world=self.world, frame_id=frame_id))
+                                         admit=functools.partial(check_result, world=self.world, frame_id=frame_id),
+                                         sent_before_device_ms=self.clock.now_ms() + self.deadline_s * 1000.0
+                                         + MAX_RESULT_LEAD_MS)
         if delivery is not None and self.silent.pop(delivery.message.follower_id, None) is not None:
             log.info("follower %d answers again", delivery.message.follower_id)
         return delivery

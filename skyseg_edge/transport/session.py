@@ -109,10 +109,15 @@ def _declare_publisher(session: zenoh.Session, key: str, *, large: bool) -> zeno
 
 
 def _check_addressing(parsed: keys.ParsedKey, envelope: Envelope) -> None:
-    """The key a payload came on must agree with its header and message."""
+    """The key a payload came on must agree with its header and message: the swarm, the
+    follower the key names, and the sender (the leader on a patch key, the key's follower on a
+    result or BN-stat key)."""
     message = envelope.message
     if envelope.swarm != parsed.swarm:
         raise DecodeError(f"swarm {envelope.swarm!r} in the header, {parsed.swarm!r} in the key")
+    sender = keys.LEADER if parsed.kind == keys.PATCH else keys.node_name(keys.FOLLOWER, parsed.ids[-1])
+    if envelope.sender != sender:
+        raise DecodeError(f"sender {envelope.sender!r} in the header of a message on {sender}'s key", reason="sender")
     if isinstance(message, BnStats):
         if parsed.ids[1] != message.sender_id:
             raise DecodeError(f"BN stats of follower {message.sender_id} on key from {parsed.ids[1]}")
@@ -343,11 +348,14 @@ class Transport:
         bn_channels: int | None = None,
         max_hw: tuple[int, int] = DEFAULT_MAX_HW,
         admit: Callable[[Message], None] | None = None,
+        sent_before_device_ms: float | None = None,
     ) -> Delivery | None:
         """The checked message of `received` (see `protocol.decode` for the checks), counted as
         received and delivered through this node's radio; None, counted as malformed with its
         reason and logged, if it is invalid or `admit(message)` raises `DecodeError` (the node's
-        checks against its mission)."""
+        checks against its mission), or its device send stamp is not before
+        `sent_before_device_ms` (a stamp no real sender can have yet: scheduled on the radio it
+        would hold the link until then)."""
         parsed = keys.parse_key(received.key)
         try:
             envelope = decode(
@@ -361,6 +369,9 @@ class Transport:
             _check_addressing(parsed, envelope)
             if admit is not None:
                 admit(envelope.message)
+            if sent_before_device_ms is not None and envelope.sent_device_ms >= sent_before_device_ms:
+                raise DecodeError(f"sent at device time {envelope.sent_device_ms:.0f} ms, not before "
+                                  f"{sent_before_device_ms:.0f} ms", reason="sent_device_ms")
         except DecodeError as error:
             self.counters.record_malformed(parsed.kind, error.reason)
             log.warning("dropped a malformed %s on %s (%s): %s", parsed.kind, received.key, error.reason, error)
