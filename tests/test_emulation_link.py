@@ -228,3 +228,12 @@ def test_the_senders_radio_start_carries_its_contention_to_the_receiving_process
     received = receiver.schedule("follower-1", "follower-2", BNSTATS_BYTES, sent.send_ms, not_before_ms=sent.start_ms)
     assert received.start_ms == pytest.approx(RESULT_AIRTIME_24_MBIT_MS)
     assert received.transit_ms == pytest.approx(sent.end_ms)  # queueing at the sender counts in the transit
+
+
+def test_a_message_stamped_far_ahead_does_not_hold_the_link_for_good():
+    links = LinkModel(LinkProfile(name="x", rate_bit_s=8e6, sharing=Sharing.LINK), seed=0)
+    links.schedule("leader", "follower-1", 1_000, 1e308)  # a wrong stamp
+    real = links.schedule("leader", "follower-1", 1_000, 100.0)
+    assert real.start_ms == 100.0 and real.delivery_ms == pytest.approx(101.0)
+    queued = links.schedule("leader", "follower-1", 1_000, 100.0)
+    assert queued.start_ms == pytest.approx(101.0), "a real backlog still queues"

@@ -41,6 +41,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+#: A transmitter busy (or a link's last delivery) more than this far past a new message's time
+#: is taken as free: no real backlog comes near it (seconds at most), and a message stamped far
+#: in the future (a wrong or forged clock) cannot hold a link for the rest of a mission.
+MAX_BACKLOG_MS = 60_000.0
+
+
+def _within_backlog(until_ms: float, now_ms: float) -> float:
+    """`until_ms` if it is at most `MAX_BACKLOG_MS` past `now_ms`, else -inf (free)."""
+    return until_ms if until_ms - now_ms <= MAX_BACKLOG_MS else -math.inf
+
+
 #: Fragment size of the loss model: one Ethernet / 802.11 MTU.
 DEFAULT_FRAGMENT_BYTES = 1500
 
@@ -358,7 +369,8 @@ class LinkModel:
         airtime_ms = profile.serialisation_ms(nbytes + resent_bytes)
         transmitters = self._transmitters(src, dst)
         earliest_ms = send_ms if not_before_ms is None else max(send_ms, not_before_ms)
-        start_ms = max([earliest_ms] + [self._busy_until_ms.get(key, -math.inf) for key in transmitters])
+        start_ms = max([earliest_ms] + [_within_backlog(self._busy_until_ms.get(key, -math.inf), earliest_ms)
+                                        for key in transmitters])
         end_ms = start_ms + airtime_ms
         if airtime_ms > 0:
             for key in transmitters:
@@ -367,7 +379,8 @@ class LinkModel:
         if dropped:
             delivery_ms = math.inf
         else:
-            delivery_ms = max(end_ms + self._delay_ms(rng), self._last_delivery_ms.get(link, -math.inf))
+            delivery_ms = max(end_ms + self._delay_ms(rng),
+                              _within_backlog(self._last_delivery_ms.get(link, -math.inf), end_ms))
             self._last_delivery_ms[link] = delivery_ms
         return Transfer(
             src=src,
