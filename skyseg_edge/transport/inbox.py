@@ -82,7 +82,7 @@ def _lane_of(item: object) -> tuple[str, int]:
     if isinstance(item, LivelinessEvent):
         return keys.ALIVE, 0
     parsed = keys.parse_key(item.key)
-    return parsed.kind, parsed.ids[-1] if parsed.kind != keys.PATCH else keys.LEADER_ID
+    return parsed.kind, parsed.sender_id
 
 
 class Inbox:

@@ -39,6 +39,12 @@ class ParsedKey(NamedTuple):
     ids: tuple[int, ...]
     role: str | None = None
 
+    @property
+    def sender_id(self) -> int:
+        """The id of the node that puts on this data key: the leader's on a patch key, else the
+        last id (a result's follower, a BN-stat key's sender)."""
+        return LEADER_ID if self.kind == PATCH else self.ids[-1]
+
 
 def validate_swarm(swarm: str) -> str:
     """`swarm` if it is a usable single key chunk, else ValueError."""

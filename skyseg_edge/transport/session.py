@@ -115,7 +115,7 @@ def _check_addressing(parsed: keys.ParsedKey, envelope: Envelope) -> None:
     message = envelope.message
     if envelope.swarm != parsed.swarm:
         raise DecodeError(f"swarm {envelope.swarm!r} in the header, {parsed.swarm!r} in the key")
-    sender = keys.LEADER if parsed.kind == keys.PATCH else keys.node_name(keys.FOLLOWER, parsed.ids[-1])
+    sender = keys.node_name(keys.LEADER if parsed.kind == keys.PATCH else keys.FOLLOWER, parsed.sender_id)
     if envelope.sender != sender:
         raise DecodeError(f"sender {envelope.sender!r} in the header of a message on {sender}'s key", reason="sender")
     if isinstance(message, BnStats):
@@ -136,8 +136,8 @@ class Transport:
     docstring), on the wall clock too with `realtime`. With `followers` = N, only followers
     1..N are members: their liveliness tokens count, and a result or BN-stat sample on a key of
     another id is rejected (`not_member`) before its payload is copied, as is one larger than
-    `max_payload_bytes[kind]` (`too_large`). Thread-safe; close it (or use it as a context
-    manager).
+    its kind's limit (`limit_payloads`; `too_large`). Thread-safe; close it (or use it as a
+    context manager).
     """
 
     def __init__(
@@ -150,7 +150,6 @@ class Transport:
         node_name: str | None = None,
         radio: Radio | None = None,
         followers: int | None = None,
-        max_payload_bytes: Mapping[str, int] | None = None,
         realtime: bool = False,
     ) -> None:
         self._alive_key = keys.alive_key(swarm, role, node_id)  # validates all three
@@ -162,7 +161,7 @@ class Transport:
         self.radio = radio
         self.realtime = realtime
         self.members = None if followers is None else frozenset(range(1, followers + 1))
-        self.max_payload_bytes = {**DEFAULT_MAX_PAYLOAD_BYTES, **(max_payload_bytes or {})}
+        self.max_payload_bytes = dict(DEFAULT_MAX_PAYLOAD_BYTES)
         self._alive = AliveNodes((role, node_id), self.counters, self.members)
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -423,7 +422,7 @@ class Transport:
             self.counters.record_malformed(kind, "key")
             log.warning("dropped a sample on unexpected key %s: %s", key, error)
             return
-        sender = parsed.ids[-1]
+        sender = parsed.sender_id
         if kind != keys.PATCH and self.members is not None and sender not in self.members:
             self.counters.record_malformed(kind, "not_member")
             log.warning("dropped a %s on %s: follower %d is not in the swarm", kind, key, sender)
