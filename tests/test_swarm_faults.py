@@ -1,5 +1,6 @@
 """Faults an outsider or an operator can cause, flown with real processes: messages valid in shape
-but wrong in meaning, members that do not exist, a second process with a live id, floods.
+but wrong in meaning, members that do not exist, a second process with a live id, a follower
+whose host vanished, floods.
 
 Each mission is a leader and two followers started by hand (as on two UAVs) beside the attacker
 `meaning_attacker.py`; the clean missions of the same seeds are the references.
@@ -8,6 +9,7 @@ Each mission is a leader and two followers started by hand (as on two UAVs) besi
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -148,3 +150,39 @@ def test_a_second_process_with_a_live_id_refuses_to_start(tmp_path, weights):
         assert first.poll() is None, "the first follower 2 keeps flying"
     finally:
         stop_all([first])
+
+
+def test_a_vanished_follower_is_waited_out_and_stops_when_it_comes_back(tmp_path, weights):
+    """A SIGSTOPped follower 2 stands for a host that vanished: its restart elsewhere waits, with
+    a warning, until the leader drops the old token at the end of its lease, then flies; the old
+    process, resumed, finds the newer holder of its id and exits 1 with one line."""
+    from skyseg_edge.transport import Transport, ZenohSettings
+
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0])
+    common = ["--followers", "2", "--follower-weights", str(weights[1])]
+    old_log, new_log = tmp_path / "old.log", tmp_path / "new.log"
+    processes = []
+    with Transport(ZenohSettings(listen=[endpoint]), swarm="skyseg", role="leader", node_id=0, followers=2) as leader:
+        leader.announce()
+        try:
+            old = start(skyseg("follower", "--id", "2", "--connect", endpoint, "--listen", loopback_endpoint(0),
+                               *common), old_log)
+            processes.append(old)
+            wait_for(lambda: leader.alive_followers() == {2}, 120, "the first follower 2")
+            old.send_signal(signal.SIGSTOP)
+            new = start(skyseg("follower", "--id", "2", "--connect", endpoint, "--listen", loopback_endpoint(0),
+                               *common, "-v"), new_log)
+            processes.append(new)
+            wait_for(lambda: "ready" in new_log.read_text(), 120, "the restarted follower 2")
+            said = new_log.read_text()
+            assert "the leader still sees another holder of this id" in said
+            assert "the leader dropped the unreachable holder" in said
+            old.send_signal(signal.SIGCONT)
+            assert old.wait(timeout=60) == 1, old_log.read_text()[-2000:]
+            said = old_log.read_text()
+            assert "took follower-2 of swarm 'skyseg' over" in said and "Traceback" not in said, said
+            assert new.poll() is None, "the restarted follower keeps flying"
+        finally:
+            for process in processes:
+                process.send_signal(signal.SIGCONT)
+            stop_all(processes)

@@ -233,3 +233,52 @@ def test_a_signal_closes_the_session_and_exits_zero(peers, signum):
         follower.expect("CLOSED", timeout_s=1.0)
         assert not take(inbox, LivelinessEvent, LIVELINESS_TIMEOUT_S).joined
 
+
+
+@pytest.mark.slow
+def test_a_holder_whose_host_vanished_is_waited_out_until_the_leader_drops_it(peers):
+    """A SIGSTOPped holder of follower 3 stands for a vanished host: the newcomer, connected to
+    the leader only, cannot reach it, so it learns of it from the leader's members answer,
+    warns, and flies once the leader drops the holder at the end of its lease (10 s)."""
+    leader_port, holder_port, newcomer_port = free_loopback_ports(3)
+    inbox: queue.Queue = queue.Queue()
+    with Transport(settings(leader_port), swarm=SWARM, role="leader", node_id=0) as leader:
+        leader.subscribe_liveliness(inbox)
+        leader.announce()
+        holder = peers("idle", "--id", 3, "--listen", holder_port, "--connect", leader_port)
+        holder.expect("READY")
+        assert take(inbox, LivelinessEvent, START_TIMEOUT_S).joined
+        holder.process.send_signal(signal.SIGSTOP)
+        try:
+            stopped = time.monotonic()
+            newcomer = peers("idle", "--id", 3, "--listen", newcomer_port, "--connect", leader_port,
+                             "--claim-s", 0.75)
+            newcomer.expect("READY", timeout_s=30)
+            flew_after_s = time.monotonic() - stopped
+            output = "".join(newcomer.output)
+            assert "the leader still sees another holder of this id" in output
+            assert "the leader dropped the unreachable holder" in output
+            left = take(inbox, LivelinessEvent, 1.0)
+            assert (left.node_id, left.joined) == (3, False), "the leader dropped the vanished holder"
+            assert take(inbox, LivelinessEvent, START_TIMEOUT_S).joined, "and saw the newcomer join"
+            print(f"the newcomer flew {flew_after_s:.1f} s after the holder stopped")
+            assert 5 < flew_after_s < 25, "it waited for the lease (10 s), not for ever"
+        finally:
+            holder.process.send_signal(signal.SIGCONT)
+
+
+@pytest.mark.slow
+def test_a_holder_the_leader_sees_but_the_newcomer_does_not_is_refused_after_the_lease(peers):
+    """A members answer that keeps naming the id (here: a live holder connected to the leader
+    with gossip off, so the newcomer never reaches it) is refused once 1.5 leases have passed."""
+    leader_port, holder_port, newcomer_port = free_loopback_ports(3)
+    with Transport(settings(leader_port), swarm=SWARM, role="leader", node_id=0) as leader:
+        leader.announce()
+        holder = peers("idle", "--id", 3, "--listen", holder_port, "--connect", leader_port, "--gossip", "off")
+        holder.expect("READY")
+        newcomer = peers("idle", "--id", 3, "--listen", newcomer_port, "--connect", leader_port,
+                         "--gossip", "off", "--claim-s", 0.75)
+        why = newcomer.expect("TAKEN", timeout_s=40)
+        assert "past its Zenoh lease" in why
+        assert newcomer.process.wait(SHUTDOWN_TIMEOUT_S) == 3
+        assert holder.process.poll() is None

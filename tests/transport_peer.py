@@ -1,10 +1,11 @@
 """A Transport in its own process, for the multi-process transport tests.
 
-    python tests/transport_peer.py idle --role follower --id 3 --listen PORT [--connect PORT ...]
+    python tests/transport_peer.py idle --role follower --id 3 --listen PORT [--connect PORT ...] [--claim-s S]
     python tests/transport_peer.py send --id 2 --listen PORT --connect PORT --to 1 \
         --results 20 --bnstats 20 --hw 400,600 --channels 17872 [--gossip off] [--wait-s 10]
 
-`idle` announces the node and waits for SIGINT/SIGTERM. `send` waits for the receivers'
+`idle` announces the node (after `Transport.claim(S)` with `--claim-s`: `TAKEN <why>` and exit 3
+if another process holds the id) and waits for SIGINT/SIGTERM. `send` waits for the receivers'
 subscriptions (printing `NO-SUBSCRIBER <key>` and sending nothing if none appears), sends,
 prints `SENT <counters JSON>`, and keeps its session open until its stdin closes (closing
 earlier could cut off queued messages). Both print `READY` once
@@ -21,7 +22,7 @@ import sys
 import numpy as np
 
 from skyseg_edge.protocol import BnStats, RefinementResult
-from skyseg_edge.transport import Transport, ZenohSettings, loopback_endpoint, stop_on_signals
+from skyseg_edge.transport import NodeIdTaken, Transport, ZenohSettings, loopback_endpoint, stop_on_signals
 from skyseg_edge.transport import keys
 
 SWARM = "skyseg-test"
@@ -46,6 +47,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--channels", type=int, default=17_872)
     parser.add_argument("--gossip", default="on", choices=("on", "off"))
     parser.add_argument("--wait-s", type=float, default=10.0, help="how long to wait for subscribers")
+    parser.add_argument("--claim-s", type=float, help="claim the id for this long before announcing")
     return parser.parse_args(argv)
 
 
@@ -93,6 +95,12 @@ def main(argv: list[str]) -> int:
         gossip=args.gossip == "on",
     )
     with stop_on_signals() as stop, Transport(settings, swarm=SWARM, role=args.role, node_id=args.id) as transport:
+        if args.claim_s is not None:
+            try:
+                transport.claim(args.claim_s)
+            except NodeIdTaken as error:
+                say("TAKEN", error)
+                return 3
         transport.announce()
         say("READY")
         if args.action == "send":

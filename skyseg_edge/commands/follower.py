@@ -1,6 +1,7 @@
 """Run one follower UAV: wait for patch requests, refine each requested box, share BN statistics.
 
-The follower runs until SIGINT / SIGTERM, then closes its Zenoh session and exits 0. By default
+The follower runs until SIGINT / SIGTERM, then closes its Zenoh session and exits 0; it exits 1
+if another process took its id over while it was unreachable (`Transport.displaced_by`). By default
 it connects to a leader on tcp/127.0.0.1:7447 and listens on a free loopback port; every mission
 option must match the leader's.
 """
@@ -9,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from skyseg_edge.arguments import positive_int
+from skyseg_edge.arguments import CommandError, positive_int
 from skyseg_edge.nodes.options import add_node_arguments
 
 HELP = "run a follower UAV process"
@@ -56,4 +57,6 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if args.report:
                 node.write_report(Path(args.report))
+    if node.displaced is not None:
+        raise CommandError(node.displaced)
     return 0

@@ -49,12 +49,16 @@ MAX_PENDING_REQUESTS = 4
 #: How far (device ms) this follower's clock may be ahead of a request's delivery before it is
 #: set back to it: a follower is ahead of the leader only by its own work since its last request.
 CLOCK_RESET_MS = 30_000.0
+#: How often (s) an idle follower asks whether another process took its id over while this one
+#: was unreachable (`Transport.displaced_by`).
+DISPLACED_CHECK_S = 2.0
 #: BN-statistic arrivals remembered for the device clock, oldest forgotten first.
 _BN_DELIVERIES_KEPT = 256
 
 
 class FollowerNode:
-    """One follower UAV. `run(stop)` serves patch requests until `stop` is set."""
+    """One follower UAV. `run(stop)` serves patch requests until `stop` is set, or until it finds
+    that another process took its id over (`displaced`)."""
 
     def __init__(self, follower_id: int, world: World, model: FollowerModel, transport: Transport,
                  clock: DeviceClock, *, config: MissionConfig, peer_wait_ms: float,
@@ -73,6 +77,8 @@ class FollowerNode:
         self.bn_delivery_ms: dict[tuple[int, int], float] = {}
         self.previous: PatchRequest | None = None
         self.frames_done = 0
+        #: Why `run` stopped early: another process took this follower's id over, else None.
+        self.displaced: str | None = None
         #: Frames adapted without some peer's statistics of the frame before (peer wait expired).
         self.frames_without_peers = 0
         #: Waiting requests pushed out by newer ones (`MAX_PENDING_REQUESTS`).
@@ -208,9 +214,15 @@ class FollowerNode:
         self.transport.prepare_publishers([])
         self.transport.announce()
         log.info("%s ready (swarm %s)", self.name, self.config.swarm)
+        next_check = time.monotonic() + DISPLACED_CHECK_S
         while not stop.is_set():
             if not self.pending:
                 self._drain(POLL_S)
+                if time.monotonic() >= next_check:
+                    next_check = time.monotonic() + DISPLACED_CHECK_S
+                    self.displaced = self.transport.displaced_by()
+                    if self.displaced is not None:
+                        return
                 continue
             request, delivery = self.pending.popleft()
             self._wait_for_peers(request, stop)

@@ -1,7 +1,8 @@
 """The only place that knows Zenoh: sessions, config, endpoints, keys, liveliness, byte counters.
 
 One file per concern: `config` (ZenohSettings, environment, loopback ports), `keys` (key
-expressions), `counters` (ByteCounters), `inbox` (queue items and the per-kind, per-sender `Inbox`), `liveliness` (alive nodes),
+expressions), `counters` (ByteCounters), `inbox` (queue items and the per-kind, per-sender `Inbox`), `liveliness` (alive nodes), `membership` (who holds an id: the leader's
+members answer, each holder's own),
 `session` (Transport), `options` (the nodes' Zenoh options and the roles' default topology),
 `router` (a router session), `shutdown` (SIGINT/SIGTERM). docs/wire-format.md describes the whole.
 """

@@ -4,6 +4,8 @@
     <swarm>/result/<follower>        follower -> leader      RefinementResult
     <swarm>/bnstats/<to>/<from>      follower -> follower    BnStats (one put per peer)
     <swarm>/alive/<role>/<id>        liveliness token of every node
+    <swarm>/members                  the leader's queryable: followers whose tokens it holds
+    <swarm>/holder/<role>/<id>       every node's queryable: when it announced itself
 
 Ids are non-negative decimal integers without leading zeros; the leader's id is 0.
 """
@@ -17,6 +19,8 @@ PATCH = "patch"
 RESULT = "result"
 BNSTATS = "bnstats"
 ALIVE = "alive"
+MEMBERS = "members"
+HOLDER = "holder"
 
 LEADER = "leader"
 FOLLOWER = "follower"
@@ -87,6 +91,16 @@ def bnstats_key(swarm: str, to_id: int, from_id: int) -> str:
 
 def alive_key(swarm: str, role: str, node_id: int) -> str:
     return f"{validate_swarm(swarm)}/{ALIVE}/{_role(role)}/{_id(node_id)}"
+
+
+def members_key(swarm: str) -> str:
+    """The leader's members queryable (`transport.membership`)."""
+    return f"{validate_swarm(swarm)}/{MEMBERS}"
+
+
+def holder_key(swarm: str, role: str, node_id: int) -> str:
+    """A node's holder queryable (`transport.membership`)."""
+    return f"{validate_swarm(swarm)}/{HOLDER}/{_role(role)}/{_id(node_id)}"
 
 
 def all_results(swarm: str) -> str:

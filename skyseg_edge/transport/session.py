@@ -31,6 +31,8 @@ modelled transit of zero, nothing held twice.)
 from __future__ import annotations
 
 import functools
+import json
+import os
 import logging
 import queue
 import threading
@@ -58,6 +60,7 @@ from skyseg_edge.transport.counters import RECEIVED, SENT
 from skyseg_edge.transport.inbox import Delivery, Received
 from skyseg_edge.transport.link_loss import CountersWithLinkLoss
 from skyseg_edge.transport.liveliness import AliveNodes
+from skyseg_edge.transport.membership import NONCE_BYTES, decode_holder, decode_members, encode_holder, encode_members
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +77,10 @@ _LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS})
 DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024}
 #: How long `claim` asks between two looks for another holder of this node's id.
 _CLAIM_POLL_S = 0.25
+#: How much longer than its Zenoh lease `claim` waits for the leader to drop a holder this
+#: node cannot reach: the leader notices a silent link within a keep-alive period of the
+#: lease's end (a quarter of the lease by default).
+LEASE_MARGIN = 0.5
 #: In real time, the longest a message is held past its arrival (its transit and its sender's
 #: queueing are far shorter on every profile): a wrong wall stamp can stall a node no longer.
 MAX_HOLD_MS = 10_000.0
@@ -167,7 +174,11 @@ class Transport:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
         self._token: zenoh.LivelinessToken | None = None
+        self._nonce = os.urandom(NONCE_BYTES)
+        self._announced_wall_ns: int | None = None
         self._closed = False
+        self._lease_s = json.loads(settings.to_zenoh_config().get_json("transport/link/tx/lease")) / 1000
+        self._queryables: list[zenoh.Queryable] = []
         self._session = _open_session(settings)
         try:
             self._subscribers.append(
@@ -175,6 +186,10 @@ class Transport:
                     keys.all_alive(self.swarm), self._on_liveliness, history=True
                 )
             )
+            if role == keys.LEADER:
+                self._queryables.append(
+                    self._session.declare_queryable(keys.members_key(self.swarm), self._on_members_query)
+                )
         except BaseException:
             self._session.close()
             raise
@@ -185,21 +200,92 @@ class Transport:
         """Look for `wait_s` seconds whether another live process holds this node's liveliness
         token (same swarm, role and id); raise `NodeIdTaken` if one does.
 
-        A killed process's token is gone within milliseconds (its connection closes); one whose
-        host vanished stays until its Zenoh lease ends (10 s by default), so a restart on a new
-        host may need to wait that long.
+        A killed process's token is gone within milliseconds (its connection closes). A holder
+        whose host vanished (stopped, powered off, out of range) keeps its token until its Zenoh
+        lease ends, and in the peer topology only the nodes it was connected to see it: a
+        follower therefore also asks the leader which followers it sees (`<swarm>/members`).
+        A holder the leader sees and this node cannot reach is waited out, with a warning,
+        until the leader drops it; one the leader still sees `LEASE_MARGIN` leases later is
+        refused like a live holder.
         """
-        deadline = time.monotonic() + wait_s
+        started = time.monotonic()
+        unreachable_since: float | None = None
         while True:
-            holders = [reply for reply in self._session.liveliness().get(self._alive_key, timeout=_CLAIM_POLL_S)
-                       if reply.ok is not None]
-            if holders:
+            if self._live_holders():
                 raise NodeIdTaken(f"{self.node_name} of swarm {self.swarm!r} is already flying: another process "
-                                  f"holds its liveliness token {self._alive_key}; stop it or choose another id "
-                                  f"(a vanished host's token expires with its Zenoh lease, 10 s by default)")
-            if time.monotonic() >= deadline:
+                                  f"holds its liveliness token {self._alive_key}; stop it or choose another id")
+            now = time.monotonic()
+            if self.role == keys.FOLLOWER and self.node_id in self._followers_the_leader_sees():
+                if unreachable_since is None:
+                    unreachable_since = now
+                    log.warning("%s of swarm %r: the leader still sees another holder of this id, which this node "
+                                "cannot reach (a host that vanished?); waiting up to %.0f s for its Zenoh lease to "
+                                "end", self.node_name, self.swarm, self._lease_s * (1 + LEASE_MARGIN))
+                elif now - unreachable_since > self._lease_s * (1 + LEASE_MARGIN):
+                    raise NodeIdTaken(f"{self.node_name} of swarm {self.swarm!r} is held by a process the leader "
+                                      f"still sees {now - unreachable_since:.0f} s later, past its Zenoh lease "
+                                      f"({self._lease_s:.0f} s); stop it or choose another id")
+            elif unreachable_since is not None:
+                log.warning("%s of swarm %r: the leader dropped the unreachable holder after %.1f s; flying",
+                            self.node_name, self.swarm, now - unreachable_since)
+                return
+            elif now - started >= wait_s:
                 return
             time.sleep(_CLAIM_POLL_S)
+
+    def _live_holders(self) -> list[zenoh.Reply]:
+        """Replies to a liveliness query on this node's own token: the holders this node reaches."""
+        return [reply for reply in self._session.liveliness().get(self._alive_key, timeout=_CLAIM_POLL_S)
+                if reply.ok is not None]
+
+    def _followers_the_leader_sees(self) -> frozenset[int]:
+        """The follower ids the leader answers on `<swarm>/members` (none without a leader); an
+        answer that is not a members array is counted as rejected (`members`, `wire`)."""
+        seen: set[int] = set()
+        for reply in self._session.get(keys.members_key(self.swarm), timeout=_CLAIM_POLL_S):
+            if reply.ok is None:
+                continue
+            try:
+                seen |= decode_members(reply.ok.payload.to_bytes())
+            except ValueError as error:
+                self.counters.record_malformed(keys.MEMBERS, "wire")
+                log.warning("ignored an answer on %s: %s", keys.members_key(self.swarm), error)
+        return frozenset(seen)
+
+    def displaced_by(self) -> str | None:
+        """Why this node must stop if another process announced itself with this node's role
+        and id later than this one did (it took the id over while this one was unreachable: a
+        vanished host come back), else None. Asks every holder it reaches
+        (`<swarm>/holder/<role>/<id>`); an answer that is not a holder's is counted as rejected
+        (`holder`, `wire`)."""
+        if self._announced_wall_ns is None:
+            return None
+        later: list[int] = []
+        for reply in self._session.get(keys.holder_key(self.swarm, self.role, self.node_id), timeout=_CLAIM_POLL_S):
+            if reply.ok is None:
+                continue
+            try:
+                nonce, announced_wall_ns = decode_holder(reply.ok.payload.to_bytes())
+            except ValueError as error:
+                self.counters.record_malformed(keys.HOLDER, "wire")
+                log.warning("ignored an answer on %s: %s", reply.ok.key_expr, error)
+                continue
+            if nonce != self._nonce and announced_wall_ns > self._announced_wall_ns:
+                later.append(announced_wall_ns)
+        if not later:
+            return None
+        taken = time.strftime("%H:%M:%S", time.gmtime(min(later) / 1e9))
+        return (f"another process took {self.node_name} of swarm {self.swarm!r} over at {taken} UTC, "
+                f"while this one was unreachable; stopping")
+
+    def _on_holder_query(self, query: zenoh.Query) -> None:
+        """This node's answer on its holder key, on a Zenoh thread."""
+        query.reply(keys.holder_key(self.swarm, self.role, self.node_id),
+                    encode_holder(self._nonce, self._announced_wall_ns))
+
+    def _on_members_query(self, query: zenoh.Query) -> None:
+        """The leader's answer on `<swarm>/members`, on a Zenoh thread."""
+        query.reply(keys.members_key(self.swarm), encode_members(self._alive.followers()))
 
     def limit_payloads(self, max_payload_bytes: Mapping[str, int]) -> None:
         """Refuse payloads larger than these per key kind from now on (`too_large`)."""
@@ -211,6 +297,9 @@ class Transport:
         with self._lock:
             self._check_open()
             if self._token is None:
+                self._announced_wall_ns = time.time_ns()
+                self._queryables.append(self._session.declare_queryable(
+                    keys.holder_key(self.swarm, self.role, self.node_id), self._on_holder_query))
                 self._token = self._session.liveliness().declare_token(self._alive_key)
 
     def prepare_publishers(self, follower_ids: Iterable[int]) -> None:
