@@ -22,7 +22,7 @@ import pytest
 
 from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import LIFELINE_ENV, Lifeline
-from skyseg_edge.nodes.records import FrameLog, read_frame_records, trim_frame_log
+from skyseg_edge.nodes.records import FrameLog, FrameLogTail, read_frame_records, trim_frame_log
 from swarm_support import frames_written, processes_mentioning, random_weights, skyseg, start, stop_all, wait_for
 
 #: Seconds after a stop signal to the launcher by which no node process may be left.
@@ -39,6 +39,24 @@ def test_readers_skip_only_an_unfinished_last_line(tmp_path):
     path.write_text('{"frame": 0}\n{"fra\n{"frame": 2}\n')
     with pytest.raises(ValueError, match="line 2 is not a JSON record"):
         read_frame_records(path)  # a damaged whole line is an error, not a line being written
+
+
+def test_a_tail_of_the_log_reads_each_whole_record_once(tmp_path):
+    path = tmp_path / "frames.jsonl"
+    tail = FrameLogTail(path)
+    assert tail.read_new() == []  # no file yet
+    path.write_text('{"frame": 0}\n{"fra')
+    assert tail.read_new() == [{"frame": 0}]
+    assert tail.read_new() == []  # the unfinished line waits
+    with open(path, "a") as file:
+        file.write('me": 1}\n{"frame": 2}\n')
+    assert tail.read_new() == [{"frame": 1}, {"frame": 2}]
+    with open(path, "a") as file:
+        file.write('not json\n')
+    with pytest.raises(ValueError, match="line 4 is not a JSON record"):
+        tail.read_new()
+    path.write_text('{"frame": 9}\n')  # rewritten shorter: read again from the start
+    assert tail.read_new() == [{"frame": 9}]
 
 
 def test_a_torn_last_line_is_trimmed_once_nobody_writes(tmp_path):

@@ -243,25 +243,46 @@ class FrameLog:
             self._fd = None
 
 
-def read_frame_records(path: Path) -> list[dict]:
-    """The records of a `frames.jsonl` that may still be growing (none if it does not exist).
+class FrameLogTail:
+    """Reads a `frames.jsonl` that may still be growing, each record once: `read_new()` returns
+    the records of the whole lines (ending with a newline) added since its last call. An
+    unfinished last line is a record being written and waits for the next call; a whole line
+    that is not JSON raises ValueError (the log is append-only with whole lines, so that is a
+    damaged file, not a write in progress); a file shorter than what was read (rewritten) is
+    read again from its start."""
 
-    Every whole line (one that ends with a newline) is a record; an unfinished last line is a
-    record being written and is skipped. A whole line that is not JSON raises ValueError: the
-    log is append-only with whole lines, so that is a damaged file, not a write in progress.
-    """
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        return []
-    whole, _, _unfinished = data.rpartition(b"\n")
-    records = []
-    for number, line in enumerate(whole.split(b"\n") if whole else [], start=1):
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._offset = 0
+        self._lines = 0
+
+    def read_new(self) -> list[dict]:
         try:
-            records.append(json.loads(line))
-        except ValueError:
-            raise ValueError(f"{path}: line {number} is not a JSON record") from None
-    return records
+            with open(self.path, "rb") as file:
+                if os.fstat(file.fileno()).st_size < self._offset:
+                    self._offset = self._lines = 0
+                file.seek(self._offset)
+                data = file.read()
+        except FileNotFoundError:
+            return []
+        whole, newline, _unfinished = data.rpartition(b"\n")
+        if not newline:
+            return []
+        records = []
+        for line in whole.split(b"\n"):
+            self._lines += 1
+            try:
+                records.append(json.loads(line))
+            except ValueError:
+                raise ValueError(f"{self.path}: line {self._lines} is not a JSON record") from None
+        self._offset += len(whole) + 1
+        return records
+
+
+def read_frame_records(path: Path) -> list[dict]:
+    """The records of a `frames.jsonl` that may still be growing (none if it does not exist):
+    its whole lines, as `FrameLogTail` reads them."""
+    return FrameLogTail(path).read_new()
 
 
 def trim_frame_log(path: Path) -> bool:

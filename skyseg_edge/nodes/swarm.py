@@ -34,7 +34,7 @@ from skyseg_edge.certs import issue_swarm
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
 from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import Lifeline
-from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log, with_follower_bytes
+from skyseg_edge.nodes.records import FRAME_LOG, FrameLogTail, read_frame_records, summarise, trim_frame_log, with_follower_bytes
 from skyseg_edge.progress import Progress
 from skyseg_edge.transport import FOLLOWER, LEADER
 from skyseg_edge.transport.options import LocalSwarmEndpoints
@@ -180,19 +180,21 @@ class SwarmLauncher:
 
     def watch(self, leader: Child, show_progress: bool) -> int:
         """Follow the mission until the leader exits; its exit code. Raises ChildFailed if a
-        follower dies before the leader flies (the leader would wait --wait-s for it)."""
+        follower dies before the leader flies (the leader would wait --wait-s for it). Reads
+        each frame record once (`FrameLogTail`), so a long mission costs it no more per look."""
         flying = False
+        frame_log = FrameLogTail(self.plan.out_dir / FRAME_LOG)
+        degraded = overruns = 0
         with Progress(self.plan.frames, "swarm", enabled=show_progress) as bar:
             while leader.process.poll() is None:
                 status = self._status()
                 flying = flying or status.get("state") in FLYING_STATES
-                records = self._frames_done()
-                if len(records) > bar.count:
+                if records := frame_log.read_new():
                     last = records[-1]
-                    overruns = sum(1 for r in records if r["overrun_stages"]) if self.plan.realtime else 0
-                    bar.update(len(records) - bar.count, alive=f"{len(last['followers_alive'])}/{self.plan.followers}",
-                               mIoU=last["miou"], degraded=sum(r["degraded"] for r in records),
-                               **({"overruns": overruns} if overruns else {}))
+                    degraded += sum(r["degraded"] for r in records)
+                    overruns += sum(1 for r in records if r["overrun_stages"]) if self.plan.realtime else 0
+                    bar.update(len(records), alive=f"{len(last['followers_alive'])}/{self.plan.followers}",
+                               mIoU=last["miou"], degraded=degraded, **({"overruns": overruns} if overruns else {}))
                 elif status.get("state") == "waiting":
                     bar.set(alive=f"{len(status['alive'])}/{status['expected']}")
                 dead = [c for c in self.children[:-1] if c.process.poll() is not None]
@@ -201,9 +203,8 @@ class SwarmLauncher:
                 if dead:
                     bar.set(lost=",".join(c.name for c in dead))
                 time.sleep(POLL_S)
-            records = self._frames_done()
-            if len(records) > bar.count:
-                bar.update(len(records) - bar.count)
+            if records := frame_log.read_new():
+                bar.update(len(records))
         return leader.process.returncode
 
     def stop(self, grace_s: float = STOP_GRACE_S, hurry: threading.Event | None = None) -> None:
