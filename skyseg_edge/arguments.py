@@ -44,7 +44,7 @@ class CommandError(Exception):
     """An expected failure at run time, said in one line (exit code 1)."""
 
 
-class _DeprecatedSpelling(argparse.Action):
+class DeprecatedSpelling(argparse.Action):
     """An old spelling of an option: stores what the new one would and says on stderr what to
     write instead (`add_deprecated_spelling`)."""
 
@@ -60,7 +60,7 @@ class _DeprecatedSpelling(argparse.Action):
 def add_deprecated_spelling(parser, old: str, replacement: str, *, dest: str, **kwargs) -> None:
     """`old` keeps working as the option `replacement` that took its place (same `dest`, the
     `type` given), hidden from --help, with a deprecation note on stderr when it is used."""
-    parser.add_argument(old, dest=dest, action=_DeprecatedSpelling, replacement=replacement,
+    parser.add_argument(old, dest=dest, action=DeprecatedSpelling, replacement=replacement,
                         default=argparse.SUPPRESS, help=argparse.SUPPRESS, **kwargs)
 
 

@@ -29,6 +29,7 @@ import sys
 
 from skyseg_edge import __version__
 from skyseg_edge.arguments import CommandError, UsageError, add_log_level_arguments, log_level
+from skyseg_edge.mission_file import parse_with_mission_file
 
 #: Subcommands in the order `--help` lists them; each is `skyseg_edge.commands.<module>`.
 COMMANDS: dict[str, str] = {
@@ -42,6 +43,7 @@ COMMANDS: dict[str, str] = {
     "deploy": "deploy",
     "router": "router",
     "certs": "certs",
+    "config": "config",
 }
 
 
@@ -88,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_with_mission_file(parser, argv)
     if args.command is None:
         parser.print_help()
         return 2

@@ -85,6 +85,20 @@ def test_a_finished_mission_says_done(mission):
     assert status["state"] == "done" and "reason" not in status
 
 
+def test_the_mission_from_a_file_flies_the_same_maps_as_by_flags(mission, weights, tmp_path):
+    """`swarm --config mission.toml` with the values the `mission` fixture gives by flags."""
+    leader, follower = weights
+    (tmp_path / "mission.toml").write_text(
+        f'followers = 3\ncorruption = "fog"\nseverity = 3\nleader-weights = "{leader}"\n'
+        f'follower-weights = "{follower}"\n\n[swarm]\nframes = {TEST_FRAMES}\nquiet = true\n')
+    out = tmp_path / "from-file"
+    completed = subprocess.run(skyseg("swarm", "--config", str(tmp_path / "mission.toml"), "--out", str(out)),
+                               capture_output=True, text=True, timeout=240)
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    by_flags = [r["fused_sha256"] for r in frames_written(mission[0])]
+    assert [r["fused_sha256"] for r in frames_written(out)] == by_flags and len(by_flags) == TEST_FRAMES
+
+
 def test_swarm_fused_maps_equal_the_in_process_pipeline(mission, weights):
     out, _ = mission
     leader_weights, follower_weights = weights

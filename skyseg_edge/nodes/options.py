@@ -40,7 +40,9 @@ def add_compute_arguments(parser: argparse.ArgumentParser) -> None:
 def add_node_arguments(parser: argparse.ArgumentParser, *, zenoh: bool = True) -> None:
     """The option groups of a node process: mission, compute, emulation, Zenoh and timing. The
     swarm launcher takes them all but Zenoh (it chooses its children's endpoints) and passes
-    them on."""
+    them on. `--config FILE` gives any of them its value from a mission file (`mission_file`)."""
+    parser.add_argument("--config", metavar="FILE",
+                        help="a mission file (TOML) with option values; the command line wins (docs/runtime.md)")
     add_mission_arguments(parser)
     add_compute_arguments(parser)
     add_emulation_arguments(parser)
