@@ -1,43 +1,49 @@
-"""A dependency-free progress bar for long work (training, evaluation, missions).
+"""A progress bar for long work (training, evaluation, missions), drawn by tqdm.
 
-Writes one updating line to a terminal; when the stream is not a terminal (logs, CI) it writes a
-plain line every `log_every_s` seconds instead, so logs stay readable.
+On a terminal: one updating line. When the stream is not a terminal (logs, CI): a plain line
+every `log_every_s` seconds instead (tqdm's carriage-return refreshes become whole lines), so
+logs stay readable.
 """
 
 from __future__ import annotations
 
 import sys
-import time
 from typing import IO
 
+from tqdm import tqdm
 
-def _format_duration(seconds: float) -> str:
-    seconds = max(0, int(seconds))
-    hours, rest = divmod(seconds, 3600)
-    minutes, secs = divmod(rest, 60)
-    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes:02d}:{secs:02d}"
+
+class _WholeLines:
+    """A stream for tqdm that writes each refresh of the bar as a line of its own."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        self.stream = stream
+
+    def write(self, text: str) -> None:
+        line = text.replace("\r", "").rstrip()
+        if line:
+            self.stream.write(line + "\n")
+
+    def flush(self) -> None:
+        self.stream.flush()
 
 
 class Progress:
-    """`with Progress(total, "training") as bar: bar.update(1, loss=0.3)`."""
+    """`with Progress(total, "training") as bar: bar.update(1, loss=0.3)`; `bar.set(...)` changes
+    the fields shown after the bar without a step; `bar.count` is the steps done."""
 
     def __init__(self, total: int, description: str = "", *, stream: IO[str] | None = None,
-                 width: int = 28, log_every_s: float = 10.0, enabled: bool = True, initial: int = 0):
-        self.total = max(total, 0)
-        self.description = description
-        self.stream = stream or sys.stderr
-        self.width = width
-        self.log_every_s = log_every_s
-        self.enabled = enabled
+                 log_every_s: float = 10.0, enabled: bool = True, initial: int = 0):
+        stream = stream or sys.stderr
+        interactive = bool(getattr(stream, "isatty", lambda: False)())
         self.count = initial
-        self._initial = initial
-        self._start = time.monotonic()
-        self._last_log = 0.0
-        self._fields: dict[str, object] = {}
-        self._interactive = bool(getattr(self.stream, "isatty", lambda: False)())
+        self._fields: dict[str, str] = {}
+        self._bar = tqdm(total=max(total, 0), desc=description, initial=initial, disable=not enabled,
+                         file=stream if interactive else _WholeLines(stream), dynamic_ncols=interactive,
+                         ascii=not interactive, mininterval=0.1 if interactive else log_every_s,
+                         bar_format="{desc} {bar:28} {n_fmt}/{total_fmt} {elapsed}<{remaining} {rate_fmt}{postfix}")
 
     def __enter__(self) -> "Progress":
-        self._render(force=True)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -45,43 +51,19 @@ class Progress:
 
     def update(self, steps: int = 1, **fields: object) -> None:
         self.count += steps
-        self._fields.update(fields)
-        self._render()
+        self._show(fields, refresh=False)
+        self._bar.update(steps)
 
     def set(self, **fields: object) -> None:
-        self._fields.update(fields)
-        self._render()
+        self._show(fields, refresh=True)
 
-    def line(self) -> str:
-        elapsed = time.monotonic() - self._start
-        done = self.count - self._initial
-        rate = done / elapsed if elapsed > 0 else 0.0
-        fraction = self.count / self.total if self.total else 1.0
-        filled = int(round(self.width * min(fraction, 1.0)))
-        bar = "#" * filled + "-" * (self.width - filled)
-        eta = (self.total - self.count) / rate if rate > 0 else float("nan")
-        fields = " ".join(f"{k}={_format_value(v)}" for k, v in self._fields.items())
-        eta_text = _format_duration(eta) if eta == eta else "--:--"
-        return (f"{self.description} [{bar}] {self.count}/{self.total} "
-                f"{_format_duration(elapsed)}<{eta_text} {rate:.2f}/s {fields}").rstrip()
-
-    def _render(self, force: bool = False) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if self._interactive:
-            self.stream.write("\r\x1b[2K" + self.line())
-            self.stream.flush()
-        elif force or now - self._last_log >= self.log_every_s or self.count >= self.total:
-            self._last_log = now
-            self.stream.write(self.line() + "\n")
-            self.stream.flush()
+    def _show(self, fields: dict[str, object], *, refresh: bool) -> None:
+        if fields:
+            self._fields.update({key: _format_value(value) for key, value in fields.items()})
+            self._bar.set_postfix_str(" ".join(f"{k}={v}" for k, v in self._fields.items()), refresh=refresh)
 
     def close(self) -> None:
-        if self.enabled and self._interactive:
-            self.stream.write("\r\x1b[2K" + self.line() + "\n")
-            self.stream.flush()
-        self.enabled = False
+        self._bar.close()
 
 
 def _format_value(value: object) -> str:

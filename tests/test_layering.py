@@ -19,6 +19,7 @@ ALLOWED: dict[str, set[str]] = {
     "atomic": set(),
     "certs": set(),
     "arguments": {"atomic"},
+    "mission_file": {"arguments"},
     "progress": set(),
     "provenance": set(),
     "protocol": set(),
@@ -42,8 +43,8 @@ ALLOWED: dict[str, set[str]] = {
     "health": {"transport"},
     "commands": {"arguments", "config", "data", "emulation", "evaluation", "models", "netns", "nodes", "pipeline",
                  "progress", "protocol", "training", "transport", "world", "atomic", "provenance", "health",
-                 "certs"},
-    "cli": {"arguments", "commands"},
+                 "certs", "mission_file"},
+    "cli": {"arguments", "commands", "mission_file"},
     "__main__": {"cli"},
 }
 #: Third-party packages only one part may import.
