@@ -4,7 +4,8 @@ A suite is a module with
 - `NAME` and `TITLE`;
 - `measure(options: Options) -> dict`: runs the measurement, returns JSON-able figures;
 - `markdown(result: dict) -> str`: the tables for stdout and the docs;
-- optionally `draw(result: dict, prefix: Path) -> list[Path]`: PNG plots named `<prefix>-*.png`.
+- optionally `draw(result: dict, prefix: Path) -> list[Path]`: PNG plots named `<prefix>-*.png`
+  (`bench.plots`, each with an SVG beside it; none, with a note, without matplotlib).
 
 `run_suite` wraps one in the common record: `bench/results/SUITE-TIMESTAMP.json` holds the
 machine, the git commit, the options, the figures and the names of the plots beside it.
@@ -21,6 +22,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import ModuleType
 
+from bench.plots import ChartsUnavailable
 from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.provenance import git_commit
 
@@ -148,7 +150,11 @@ def run_suite(suite: ModuleType, options: Options) -> tuple[dict, str]:
     except FigureMismatch as failure:
         result, error = failure.result, str(failure)
     prefix = options.out_dir / f"{suite.NAME}-{options.stamp}"
-    plots = suite.draw(result, prefix) if hasattr(suite, "draw") else []
+    try:
+        plots = suite.draw(result, prefix) if hasattr(suite, "draw") else []
+    except ChartsUnavailable as missing:
+        print(f"{suite.NAME}: no charts ({missing})", file=sys.stderr)
+        plots = []
     record.update(result=result, plots=[path.name for path in plots],
                   duration_s=round(time.monotonic() - started, 1), error=error)
     write_json(prefix.with_suffix(".json"), record)

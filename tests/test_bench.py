@@ -12,12 +12,13 @@ import argparse
 import json
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import cv2
 import pytest
 
-from bench import calibration, missions, plots, volume
+from bench import calibration, harness, missions, plots, volume
 from bench.__main__ import follower_counts
 from bench.harness import FigureMismatch, Options, markdown_table
 from skyseg_edge.nodes.stages import FOLLOWER_PATH
@@ -86,7 +87,7 @@ def test_volume_fails_loudly_on_a_wrong_figure(monkeypatch):
     assert volume.expected_bytes_per_follower("sdd", 5) == ((1_440_000, 4 * 71_488), "formula")
 
 
-def test_plots_write_pngs(tmp_path):
+def test_plots_write_pngs_and_svgs(tmp_path):
     paths = [
         plots.line_chart(tmp_path / "line.png", "t", "x", "y", {"a": ([1, 2, 3], [1.0, 4.0, 2.0])}),
         plots.cdf_chart(tmp_path / "cdf.png", "t", "ms", {"a": [3.0, 1.0, 2.0], "b": [5.0, 6.0]}),
@@ -95,6 +96,24 @@ def test_plots_write_pngs(tmp_path):
     for path in paths:
         image = cv2.imread(str(path))
         assert image is not None and image.shape[0] == plots.HEIGHT_PX and image.min() < 255
+        svg = path.with_suffix(".svg").read_text()
+        assert svg.lstrip().startswith("<?xml") and "<svg" in svg and "t</" not in svg[:0]
+    assert "4" in (tmp_path / "bars.svg").read_text(), "the bars' totals are written"
+
+
+def test_without_matplotlib_a_suite_keeps_its_figures_and_says_why_no_charts(tmp_path, monkeypatch, capsys):
+    def no_charts(*_args):
+        raise plots.ChartsUnavailable("charts need matplotlib: pip install -e '.[plots]'")
+
+    monkeypatch.setattr(plots, "_pyplot", no_charts)
+    suite = types.SimpleNamespace(
+        NAME="tiny", TITLE="a tiny suite", measure=lambda options: {"figure": 7},
+        draw=lambda result, prefix: [plots.line_chart(prefix.with_name("tiny-line.png"), "t", "x", "y",
+                                                      {"a": ([1], [1.0])})],
+        markdown=lambda result: f"figure {result['figure']}")
+    record, text = harness.run_suite(suite, harness.Options(out_dir=tmp_path))
+    assert record["result"] == {"figure": 7} and record["plots"] == [] and "figure 7" in text
+    assert "no charts (charts need matplotlib" in capsys.readouterr().err
 
 
 def test_markdown_table():
