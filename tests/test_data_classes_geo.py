@@ -115,3 +115,15 @@ def test_float32_gps_corners_lose_about_a_pixel():
     x, y = GEO.gps_to_pixel(corners32[:, 0], corners32[:, 1])
     expected_x, expected_y = np.array([1201, 2399, 2399, 1201]), np.array([801, 801, 1599, 1599])
     assert max(np.abs(x - expected_x).max(), np.abs(y - expected_y).max()) > 0.1
+
+
+def test_the_class_colours_in_docs_data_md_are_the_palettes():
+    import re
+    from pathlib import Path
+
+    from skyseg_edge.data.classes import FLOODNET_CLASSES, FLOODNET_PALETTE
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "data.md").read_text()
+    rows = re.findall(r"^\| (\d+) \| ([\w-]+) \| `#([0-9a-f]{6})` \|$", text, re.MULTILINE)
+    assert [(int(i), name, tuple(bytes.fromhex(rgb))) for i, name, rgb in rows] == [
+        (i, name, tuple(colour)) for i, (name, colour) in enumerate(zip(FLOODNET_CLASSES, FLOODNET_PALETTE))]
