@@ -161,8 +161,10 @@ def rss_kib(pid: int) -> int | None:
     return None
 
 
-def processes_mentioning(text: str) -> list[tuple[int, str]]:
-    """(pid, command line) of live processes whose command line contains `text` (not this one)."""
+def processes_mentioning(text: str, *, zombies: bool = False) -> list[tuple[int, str]]:
+    """(pid, command line) of live processes whose command line contains `text` (not this one);
+    with `zombies`, also the exited ones nobody has reaped yet (the tests count those as left
+    behind: their parent never waited for them)."""
     found = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit() or int(entry.name) == os.getpid():
@@ -173,7 +175,7 @@ def processes_mentioning(text: str) -> list[tuple[int, str]]:
                           if line.startswith("State:")), "")
         except OSError:
             continue
-        if text in cmdline and "zombie" not in state:
+        if text in cmdline and (zombies or "zombie" not in state):
             found.append((int(entry.name), cmdline.strip()))
     return found
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import torch
 
+from bench import nodes as bench_nodes
 from skyseg_edge.adapt import record_bn_statistics, record_ln_statistics
 from skyseg_edge.data import FLOODNET_CLASSES
 from skyseg_edge.models import create, save_checkpoint
@@ -69,15 +70,6 @@ def wait_for(condition, timeout_s: float, what: str) -> None:
 
 
 def processes_mentioning(text: str) -> list[tuple[int, str]]:
-    """(pid, command line) of live processes whose command line contains `text` (not this one)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
-        try:
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if text in cmdline:
-            found.append((int(entry.name), cmdline))
-    return found
+    """(pid, command line) of processes whose command line contains `text` (not this one),
+    unreaped zombies included: a test counts those as left behind."""
+    return bench_nodes.processes_mentioning(text, zombies=True)
