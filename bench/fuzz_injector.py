@@ -22,6 +22,7 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import msgpack
@@ -146,6 +147,77 @@ def _odd_value(rng, like: object) -> object:
     return _odd_number(rng)
 
 
+def _pick(rng, choices: list) -> object:
+    return choices[int(rng.integers(0, len(choices)))]
+
+
+def _replaced(label: str, field: str, value) -> Callable:
+    """A header mutation: `field` set to `value(rng, its old value)`."""
+
+    def mutate(rng, header: dict, data: bytes) -> tuple[str, bytes]:
+        header[field] = value(rng, header[field] if field in header else None)
+        return label, _join(header, data)
+
+    return mutate
+
+
+def _extra_field(rng, header: dict, data: bytes) -> tuple[str, bytes]:
+    header[_pick(rng, ["extra", "body2", ""])] = 1
+    return "header_extra_field", _join(header, data)
+
+
+def _missing_field(rng, header: dict, data: bytes) -> tuple[str, bytes]:
+    header.pop(_pick(rng, list(header)))
+    return "header_missing_field", _join(header, data)
+
+
+def _array_field(rng, header: dict, data: bytes) -> tuple[str, bytes] | None:
+    if not header.get("arrays"):
+        return None
+    descriptor = header["arrays"][_pick(rng, list(header["arrays"]))]
+    field = _pick(rng, ["dtype", "shape", "offset", "nbytes"])
+    descriptor[field] = _odd_value(rng, descriptor[field])
+    return f"arrays_{field}", _join(header, data)
+
+
+def _body_field(rng, header: dict, data: bytes) -> tuple[str, bytes] | None:
+    if not (isinstance(header.get("body"), dict) and header["body"]):
+        return None
+    name = _pick(rng, list(header["body"]))
+    header["body"][name] = _odd_value(rng, header["body"][name])
+    return f"body_{name}", _join(header, data)
+
+
+def _header_only(rng, header: dict, data: bytes) -> tuple[str, bytes]:
+    return "header_only", _join(header, b"")
+
+
+def _data_doubled(rng, header: dict, data: bytes) -> tuple[str, bytes]:
+    return "data_doubled", _join(header, data + data)
+
+
+#: Mutations of a message's header: each takes (rng, header, data) and returns (label, payload),
+#: or None where it does not apply to this message.
+HEADER_MUTATIONS: list[Callable] = [
+    _replaced("header_schema", "schema_version", _odd_value),
+    _replaced("header_msg_type", "msg_type", lambda rng, _: _pick(rng, ["result", "patch_request", "bnstats", "",
+                                                                         "x" * 100])),
+    _replaced("header_swarm", "swarm", _odd_value),
+    _replaced("header_sender", "sender", lambda rng, _: _pick(rng, ["leader", "follower-1", "follower-99", "",
+                                                                     "x" * 500])),
+    _replaced("header_sent_device_ms", "sent_device_ms", lambda rng, _: _odd_number(rng)),
+    _replaced("header_sent_wall_ns", "sent_wall_ns", lambda rng, _: _odd_number(rng)),
+    _replaced("header_frame_id", "frame_id", lambda rng, _: _odd_number(rng)),
+    _extra_field,
+    _missing_field,
+    _array_field,
+    _body_field,
+    _replaced("body_not_a_map", "body", lambda rng, _: _odd_number(rng)),
+    _header_only,
+    _data_doubled,
+]
+
+
 class Mutator:
     """Mutations of real messages (module docstring); each returns (name, payload)."""
 
@@ -261,51 +333,11 @@ class Mutator:
     # -- header and byte mutations ------------------------------------------------------------
 
     def header(self, payload: bytes) -> tuple[str, bytes]:
-        rng = self.rng
+        """One of `HEADER_MUTATIONS` of the payload's header (its data doubled where the chosen
+        one does not apply)."""
         header, data = _split(payload)
-        choice = int(rng.integers(0, 14))
-        if choice == 0:
-            header["schema_version"] = _odd_value(rng, header["schema_version"])
-            return "header_schema", _join(header, data)
-        if choice == 1:
-            header["msg_type"] = ["result", "patch_request", "bnstats", "", "x" * 100][int(rng.integers(0, 5))]
-            return "header_msg_type", _join(header, data)
-        if choice == 2:
-            header["swarm"] = _odd_value(rng, header["swarm"])
-            return "header_swarm", _join(header, data)
-        if choice == 3:
-            header["sender"] = ["leader", "follower-1", "follower-99", "", "x" * 500][int(rng.integers(0, 5))]
-            return "header_sender", _join(header, data)
-        if choice == 4:
-            header["sent_device_ms"] = _odd_number(rng)
-            return "header_sent_device_ms", _join(header, data)
-        if choice == 5:
-            header["sent_wall_ns"] = _odd_number(rng)
-            return "header_sent_wall_ns", _join(header, data)
-        if choice == 6:
-            header["frame_id"] = _odd_number(rng)
-            return "header_frame_id", _join(header, data)
-        if choice == 7:
-            header[["extra", "body2", ""][int(rng.integers(0, 3))]] = 1
-            return "header_extra_field", _join(header, data)
-        if choice == 8:
-            header.pop(list(header)[int(rng.integers(0, len(header)))])
-            return "header_missing_field", _join(header, data)
-        if choice == 9 and header.get("arrays"):
-            name = list(header["arrays"])[int(rng.integers(0, len(header["arrays"])))]
-            field = ["dtype", "shape", "offset", "nbytes"][int(rng.integers(0, 4))]
-            header["arrays"][name][field] = _odd_value(rng, header["arrays"][name][field])
-            return f"arrays_{field}", _join(header, data)
-        if choice == 10 and isinstance(header.get("body"), dict) and header["body"]:
-            name = list(header["body"])[int(rng.integers(0, len(header["body"])))]
-            header["body"][name] = _odd_value(rng, header["body"][name])
-            return f"body_{name}", _join(header, data)
-        if choice == 11:
-            header["body"] = _odd_number(rng)
-            return "body_not_a_map", _join(header, data)
-        if choice == 12:
-            return "header_only", _join(header, b"")
-        return "data_doubled", _join(header, data + data)
+        mutate = HEADER_MUTATIONS[int(self.rng.integers(0, len(HEADER_MUTATIONS)))]
+        return mutate(self.rng, header, data) or _data_doubled(self.rng, header, data)
 
     def bytes_level(self, payload: bytes) -> tuple[str, bytes]:
         rng = self.rng
