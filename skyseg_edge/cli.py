@@ -42,6 +42,7 @@ COMMANDS: dict[str, str] = {
     "deploy": "deploy",
     "router": "router",
     "certs": "certs",
+    "replay": "replay",
 }
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 from skyseg_edge.arguments import positive_int
-from skyseg_edge.nodes.options import add_node_arguments
+from skyseg_edge.nodes.options import add_node_arguments, add_record_argument
 
 HELP = "run a follower UAV process"
 
@@ -21,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bn-max-age", type=int, default=1,
                         help="peer BN statistics older than this many frames are dropped (default: %(default)s)")
     add_node_arguments(parser)
+    add_record_argument(parser, "this follower's messages")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
 
     from skyseg_edge.nodes.admission import payload_limits
     from skyseg_edge.nodes.follower import FollowerNode
-    from skyseg_edge.nodes.runtime import load_weights, node_context, node_radio, open_transport
+    from skyseg_edge.nodes.runtime import load_weights, node_context, node_radio, open_recorder, open_transport
     from skyseg_edge.pipeline import FollowerModel
     from skyseg_edge.transport import stop_on_signals
     from skyseg_edge.transport.keys import node_name
@@ -44,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     name = node_name("follower", args.id)
     radio = node_radio(args, name)
     # The transport opens and claims the id before the models load: a duplicate fails at once.
-    with stop_on_signals(stop=stop), open_transport(args, "follower", args.id, radio) as transport:
+    with open_recorder(args, name) as recorder, stop_on_signals(stop=stop), \
+            open_transport(args, "follower", args.id, radio, recorder) as transport:
         context = node_context(args, radio)
         model = FollowerModel(load_weights(context.config.follower_weights, "follower"), adapt=context.config.adapt,
                               device=args.torch_device)

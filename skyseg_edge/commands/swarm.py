@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 
 from skyseg_edge.arguments import add_mission_size_arguments
-from skyseg_edge.nodes.options import add_node_arguments
+from skyseg_edge.nodes.options import add_node_arguments, add_record_argument
 
 HELP = "fly a mission with a local swarm (leader + followers as processes)"
 
@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="plain TCP between the UAVs (default: mutual TLS, with a fresh CA and identities "
                              "issued in OUT/certs for the run; docs/security.md)")
     add_node_arguments(parser, zenoh=False)
+    add_record_argument(parser, "the leader's side (with viewer channels), and each follower's side to "
+                                "FILE-follower-N.mcap beside it")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
               "--deadline-ms", str(args.deadline_ms), "--peer-wait-ms", str(args.peer_wait_ms),
               "--log-level", log_level(args)]  # the children log as the launcher does
     leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
+    leader_args += ["--record", args.record] if args.record else []
     plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
                      leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads,
+                     record=args.record,
                      realtime=args.pace is Pace.REALTIME, secure=not args.insecure, swarm=config.swarm)
     with StopSignals() as signals:  # from here on SIGINT, SIGTERM and SIGHUP stop the swarm cleanly
         with Progress(len(frames), "preparing scenes", enabled=not args.quiet) as bar:

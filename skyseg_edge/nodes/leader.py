@@ -35,7 +35,7 @@ from skyseg_edge.emulation import DeviceClock, FrameTimes, Pace, StageTime
 from skyseg_edge.metrics import confusion_matrix, mean_iou
 from skyseg_edge.nodes import stages
 from skyseg_edge.nodes.admission import check_result
-from skyseg_edge.nodes.pictures import PictureWriter, frame_picture
+from skyseg_edge.nodes.pictures import PictureWriter, follower_colour, frame_picture
 from skyseg_edge.nodes.records import FrameLog, counter_delta, counter_totals
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.pipeline import LeaderModel, SelectionConfig, assign_cells, fuse_frame, leader_step, selection_rng
@@ -70,7 +70,7 @@ class LeaderNode:
 
     def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, *,
                  config: MissionConfig, frames: int, deadline_ms: float, out_dir: Path | None,
-                 pictures: bool = True, show_progress: bool = True):
+                 pictures: bool = True, show_progress: bool = True, recorder=None):
         self.world = world
         self.model = model
         self.transport = transport
@@ -87,6 +87,8 @@ class LeaderNode:
         self.silent: dict[int, int] = {}
         self.log = FrameLog(out_dir)
         self.pictures = PictureWriter() if pictures and out_dir is not None else None
+        #: A `MissionRecorder` that gets every frame's viewer channels (`--record`), or None.
+        self.recorder = recorder
         self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
         self.selection = SelectionConfig.of_mission(config)
         #: The leader's byte counters at the last frame record, for the record's `leader_bytes`.
@@ -306,11 +308,14 @@ class LeaderNode:
         }
         self._counted = counted
         self.log.add(record)
+        boxes = []
+        for fid, cell in assignment.items():
+            box = fused_boxes[cell.index(setup.grid)]
+            boxes.append((fid, (box.x0, box.y0, box.x1, box.y1), fid in arrivals))
+        if self.recorder is not None:  # encoded on the recorder's thread
+            self.recorder.frame(record, image, output.coarse_labels, fused.labels,
+                                [(*box, follower_colour(box[0])) for box in boxes], self.model.num_classes)
         if self.pictures is not None:
-            boxes = []
-            for fid, cell in assignment.items():
-                box = fused_boxes[cell.index(setup.grid)]
-                boxes.append((fid, (box.x0, box.y0, box.x1, box.y1), fid in arrivals))
             title = f"frame {frame_id}  scene {index}  mIoU {record['miou']:.1f}%" + ("  DEGRADED" if degraded else "")
             self.pictures.submit(self.out_dir / "frames" / f"frame-{frame_id:05d}.png", frame_picture,
                                  image, output.coarse_labels, fused.labels, ground_truth, boxes, title)

@@ -49,6 +49,26 @@ def add_node_arguments(parser: argparse.ArgumentParser, *, zenoh: bool = True) -
     add_timing_arguments(parser)
 
 
+def add_record_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """`--record FILE.mcap`: record `what` as an MCAP file (docs/recording.md)."""
+    parser.add_argument("--record", metavar="FILE.mcap",
+                        help=f"record {what} as MCAP: every wire message as it travelled "
+                             "(needs pip install 'skyseg-edge[record]'; docs/recording.md)")
+
+
+def _check_record(path: str) -> None:
+    """`--record` names a .mcap file in a folder that can be written, and mcap is installed."""
+    if Path(path).suffix != ".mcap" or Path(path).name == ".mcap":
+        raise UsageError("--record", f"expected a file name ending in .mcap, got {path!r}")
+    if Path(path).is_dir():
+        raise UsageError("--record", f"{path} is a folder")
+    check_writable_folder("--record", Path(path).parent)
+    try:
+        import mcap  # noqa: F401  (only whether it is there)
+    except ImportError:
+        raise UsageError("--record", "recording needs the mcap package: pip install 'skyseg-edge[record]'") from None
+
+
 def check_writable_folder(option: str, path: str | os.PathLike) -> None:
     """UsageError unless `path` is a folder this process can write in, or one it can create
     (nothing is created: the nearest existing parent must be a writable folder)."""
@@ -111,6 +131,8 @@ def check_node_arguments(args: argparse.Namespace, command: str) -> None:
         check_writable_folder("--report", Path(args.report).parent)
     if args.scene_cache:
         check_writable_folder("--scene-cache", args.scene_cache)
+    if getattr(args, "record", None):
+        _check_record(args.record)
     if args.torch_device != "cpu":
         from skyseg_edge.models import torch_device
 

@@ -21,6 +21,11 @@ FOLLOWER_COLOURS = ((255, 60, 60), (60, 200, 255), (255, 220, 40), (200, 80, 255
 PANEL_TITLES = ("leader image", "coarse", "fused", "ground truth")
 
 
+def follower_colour(follower_id: int) -> tuple[int, int, int]:
+    """The RGB colour follower `follower_id`'s cells are drawn in (pictures, recordings, report)."""
+    return FOLLOWER_COLOURS[(follower_id - 1) % len(FOLLOWER_COLOURS)]
+
+
 def _panel(image: np.ndarray, panel_hw: tuple[int, int], nearest: bool) -> np.ndarray:
     interpolation = cv2.INTER_NEAREST if nearest else cv2.INTER_AREA
     return cv2.resize(np.ascontiguousarray(image), (panel_hw[1], panel_hw[0]), interpolation=interpolation)
@@ -45,7 +50,7 @@ def frame_picture(leader_image: np.ndarray, coarse_labels: np.ndarray, fused_lab
     scale_x, scale_y = panel_hw[1] / fused_hw[1], panel_hw[0] / fused_hw[0]
     for index, panel in enumerate(panels):
         for follower_id, (x0, y0, x1, y1), arrived in boxes:
-            colour = FOLLOWER_COLOURS[(follower_id - 1) % len(FOLLOWER_COLOURS)]
+            colour = follower_colour(follower_id)
             corner0 = (int(x0 * scale_x) + 1, int(y0 * scale_y) + 1)
             corner1 = (int(x1 * scale_x) - 2, int(y1 * scale_y) - 2)
             cv2.rectangle(panel, corner0, corner1, colour, 3 if arrived else 1)

@@ -86,10 +86,27 @@ def load_weights(explicit: str, role: str):
 _RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 
 
-def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Radio):
+def open_recorder(args: argparse.Namespace, node: str):
+    """The node's `MissionRecorder` for `--record FILE.mcap` (a context manager), or a
+    `nullcontext` of None without it; CommandError if the file cannot be written."""
+    import contextlib
+
+    if not getattr(args, "record", None):
+        return contextlib.nullcontext()
+    from skyseg_edge.recording.recorder import MissionRecorder, RecordingUnavailable
+
+    mission = {name: value for name, value in vars(args).items() if not name.startswith("_")}
+    try:
+        return MissionRecorder(args.record, node=node, swarm=args.swarm, mission=mission)
+    except (OSError, RecordingUnavailable) as error:
+        raise CommandError(f"cannot record to {args.record}: {error}") from error
+
+
+def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Radio, recorder=None):
     """The node's Transport (a context manager) with its Zenoh settings from `args`, for the
     swarm's followers 1..`--followers`, in real time under `--pace realtime`, with its role and
-    id claimed (`Transport.claim`); CommandError if Zenoh refuses the settings (a port in use, a
+    id claimed (`Transport.claim`), every payload it puts or takes handed to `recorder` (a
+    `MissionRecorder`, or None); CommandError if Zenoh refuses the settings (a port in use, a
     configuration file it rejects) or another live process holds the id."""
     from skyseg_edge.emulation import Pace
     from skyseg_edge.transport import NodeIdTaken, Transport
@@ -97,7 +114,8 @@ def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Rad
 
     try:
         transport = Transport(zenoh_settings(args, role), swarm=args.swarm, role=role, node_id=node_id, radio=radio,
-                              followers=args.followers, realtime=args.pace is Pace.REALTIME)
+                              followers=args.followers, realtime=args.pace is Pace.REALTIME,
+                              tap=recorder.wire if recorder is not None else None)
     except (ConnectionError, ValueError) as error:
         raise CommandError(_RUST_LOCATION.sub("", str(error))) from error
     try:

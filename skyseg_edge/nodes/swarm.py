@@ -36,6 +36,7 @@ from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import Lifeline
 from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log, with_follower_bytes
 from skyseg_edge.progress import Progress
+from skyseg_edge.recording import follower_recording_path
 from skyseg_edge.transport import FOLLOWER, LEADER
 from skyseg_edge.transport.options import LocalSwarmEndpoints
 
@@ -113,6 +114,8 @@ class SwarmPlan:
     #: Mutual TLS between the children, with identities issued for this run (`CERTS_FOLDER`).
     secure: bool = False
     swarm: str = "skyseg"
+    #: `--record FILE.mcap`: the leader records there, follower N to `follower_recording_path`.
+    record: str | None = None
 
 
 def _node_command(role: str, args: list[str]) -> list[str]:
@@ -159,8 +162,9 @@ class SwarmLauncher:
         for follower_id in range(1, plan.followers + 1):
             report = plan.out_dir / f"follower-{follower_id}.json"
             report.unlink(missing_ok=True)
+            record = ["--record", str(follower_recording_path(plan.record, follower_id))] if plan.record else []
             self._start(f"follower-{follower_id}", "follower", [
-                "--id", str(follower_id), "--report", str(report),
+                "--id", str(follower_id), "--report", str(report), *record,
                 *self.endpoints.arguments(FOLLOWER), *security,
                 *plan.shared_args, *plan.follower_args,
             ], shares[follower_id])

@@ -89,6 +89,11 @@ def alive_key(swarm: str, role: str, node_id: int) -> str:
     return f"{validate_swarm(swarm)}/{ALIVE}/{_role(role)}/{_id(node_id)}"
 
 
+def all_patch_requests(swarm: str) -> str:
+    """Subscription expression: patch requests to every follower."""
+    return f"{validate_swarm(swarm)}/{PATCH}/*"
+
+
 def all_results(swarm: str) -> str:
     """Subscription expression: results of every follower."""
     return f"{validate_swarm(swarm)}/{RESULT}/*"

@@ -136,8 +136,10 @@ class Transport:
     docstring), on the wall clock too with `realtime`. With `followers` = N, only followers
     1..N are members: their liveliness tokens count, and a result or BN-stat sample on a key of
     another id is rejected (`not_member`) before its payload is copied, as is one larger than
-    its kind's limit (`limit_payloads`; `too_large`). Thread-safe; close it (or use it as a
-    context manager).
+    its kind's limit (`limit_payloads`; `too_large`). With a `tap` (a recorder's `wire`), every
+    payload put and every sample taken into the node's queue is also handed, as it is, to
+    `tap(direction, key, payload, wall_ns)` (direction `sent` / `received`), which must not block.
+    Thread-safe; close it (or use it as a context manager).
     """
 
     def __init__(
@@ -151,6 +153,7 @@ class Transport:
         radio: Radio | None = None,
         followers: int | None = None,
         realtime: bool = False,
+        tap: Callable[[str, str, bytes, int], None] | None = None,
     ) -> None:
         self._alive_key = keys.alive_key(swarm, role, node_id)  # validates all three
         self.swarm = swarm
@@ -160,6 +163,7 @@ class Transport:
         self.counters = CountersWithLinkLoss()
         self.radio = radio
         self.realtime = realtime
+        self.tap = tap
         self.members = None if followers is None else frozenset(range(1, followers + 1))
         self.max_payload_bytes = dict(DEFAULT_MAX_PAYLOAD_BYTES)
         self._alive = AliveNodes((role, node_id), self.counters, self.members)
@@ -303,8 +307,10 @@ class Transport:
         return len(payload)
 
     def _put(self, key: str, payload: bytes) -> None:
-        """Every outgoing payload passes here."""
+        """Every outgoing payload passes here (and to the tap)."""
         self._publisher(key).put(payload)
+        if self.tap is not None:
+            self.tap(SENT, key, payload, time.time_ns())
 
     def _publisher(self, key: str) -> zenoh.Publisher:
         with self._lock:
@@ -433,11 +439,15 @@ class Transport:
             log.warning("dropped a %s on %s: %d bytes, at most %d expected", kind, key, size,
                         self.max_payload_bytes[kind])
             return
+        payload = sample.payload.to_bytes()
         try:
-            inbox.put_nowait(Received(key, sample.payload.to_bytes(), received_wall_ns))
+            inbox.put_nowait(Received(key, payload, received_wall_ns))
         except queue.Full:
             self.counters.record_dropped(kind)
             log.warning("dropped a %s on %s: the node's queue is full", kind, key)
+            return
+        if self.tap is not None:
+            self.tap(RECEIVED, key, payload, received_wall_ns)
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         self._alive.update(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
