@@ -43,6 +43,7 @@ COMMANDS: dict[str, str] = {
     "router": "router",
     "certs": "certs",
     "replay": "replay",
+    "report": "report",
 }
 
 

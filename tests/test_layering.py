@@ -34,6 +34,7 @@ ALLOWED: dict[str, set[str]] = {
     "pipeline": {"adapt", "config", "data", "fusion", "models", "selection"},
     "transport": {"certs", "emulation", "protocol"},
     "recording": {"data", "protocol", "transport"},
+    "report": {"data", "nodes"},
     "training": {"adapt", "atomic", "data", "metrics", "models", "progress", "provenance"},
     "evaluation": {"config", "data", "emulation", "fusion", "metrics", "models", "pipeline", "progress",
                    "provenance", "selection", "world", "atomic"},
@@ -43,7 +44,7 @@ ALLOWED: dict[str, set[str]] = {
     "health": {"transport"},
     "commands": {"arguments", "config", "data", "emulation", "evaluation", "models", "netns", "nodes", "pipeline",
                  "progress", "protocol", "training", "transport", "world", "atomic", "provenance", "health",
-                 "certs", "recording"},
+                 "certs", "recording", "report"},
     "cli": {"arguments", "commands"},
     "__main__": {"cli"},
 }
