@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 from skyseg_edge.arguments import add_mission_size_arguments
-from skyseg_edge.nodes.options import add_node_arguments, add_record_argument
+from skyseg_edge.nodes.options import add_node_arguments, add_record_argument, add_web_argument
 
 HELP = "run the leader UAV process"
 
@@ -20,6 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_node_arguments(parser)
     add_record_argument(parser, "the leader's messages and its frames (viewer channels)")
+    add_web_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.nodes.admission import payload_limits
     from skyseg_edge.nodes.leader import LeaderNode
     from skyseg_edge.nodes.records import summarise
-    from skyseg_edge.nodes.runtime import load_weights, node_context, node_radio, open_recorder, open_transport
+    from skyseg_edge.nodes.runtime import (load_weights, node_context, node_radio, open_live_view, open_recorder,
+                                           open_transport)
     from skyseg_edge.pipeline import LeaderModel
     from skyseg_edge.transport import stop_on_signals
 
@@ -52,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     # The transport opens (its port) and claims the leader's id before the models load; the
     # recording is closed (its index written) after the transport.
     with open_recorder(args, "leader") as recorder, stop_on_signals(stop=stop), \
-            open_transport(args, "leader", 0, radio, recorder) as transport:
+            open_transport(args, "leader", 0, radio, recorder) as transport, open_live_view(args) as live:
         context = node_context(args, radio)
         model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt,
                             device=args.torch_device)
@@ -60,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                           frames=args.frames, deadline_ms=args.deadline_ms,
                           out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet,
-                          recorder=recorder)
+                          recorder=recorder, live=live)
         try:
             records = node.run(stop, args.wait_s)
         except BaseException as error:

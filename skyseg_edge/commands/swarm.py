@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 
 from skyseg_edge.arguments import add_mission_size_arguments
-from skyseg_edge.nodes.options import add_node_arguments, add_record_argument
+from skyseg_edge.nodes.options import add_node_arguments, add_record_argument, add_web_argument
 
 HELP = "fly a mission with a local swarm (leader + followers as processes)"
 
@@ -28,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_node_arguments(parser, zenoh=False)
     add_record_argument(parser, "the leader's side (with viewer channels), and each follower's side to "
                                 "FILE-follower-N.mcap beside it")
+    add_web_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
               "--log-level", log_level(args)]  # the children log as the launcher does
     leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
     leader_args += ["--record", args.record] if args.record else []
+    leader_args += ["--web", args.web] if args.web else []
     plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
                      leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads,
                      record=args.record,

@@ -70,7 +70,7 @@ class LeaderNode:
 
     def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, *,
                  config: MissionConfig, frames: int, deadline_ms: float, out_dir: Path | None,
-                 pictures: bool = True, show_progress: bool = True, recorder=None):
+                 pictures: bool = True, show_progress: bool = True, recorder=None, live=None):
         self.world = world
         self.model = model
         self.transport = transport
@@ -89,6 +89,8 @@ class LeaderNode:
         self.pictures = PictureWriter() if pictures and out_dir is not None else None
         #: A `MissionRecorder` that gets every frame's viewer channels (`--record`), or None.
         self.recorder = recorder
+        #: A `LiveView` that follows the mission (`--web`), or None.
+        self.live = live
         self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
         self.selection = SelectionConfig.of_mission(config)
         #: The leader's byte counters at the last frame record, for the record's `leader_bytes`.
@@ -124,6 +126,8 @@ class LeaderNode:
         """`status.json` in the output folder, for whoever watches the mission (the swarm
         launcher): `waiting` (with the followers alive), `flying`, then `done` once every output
         is written, or `failed` with the reason."""
+        if self.live is not None:
+            self.live.set_state(state, self.alive)
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -312,9 +316,11 @@ class LeaderNode:
         for fid, cell in assignment.items():
             box = fused_boxes[cell.index(setup.grid)]
             boxes.append((fid, (box.x0, box.y0, box.x1, box.y1), fid in arrivals))
+        coloured = [(*box, follower_colour(box[0])) for box in boxes]
         if self.recorder is not None:  # encoded on the recorder's thread
-            self.recorder.frame(record, image, output.coarse_labels, fused.labels,
-                                [(*box, follower_colour(box[0])) for box in boxes], self.model.num_classes)
+            self.recorder.frame(record, image, output.coarse_labels, fused.labels, coloured, self.model.num_classes)
+        if self.live is not None:  # encoded on the server's thread, when a page asks
+            self.live.update(record, fused.labels, coloured, self.model.num_classes)
         if self.pictures is not None:
             title = f"frame {frame_id}  scene {index}  mIoU {record['miou']:.1f}%" + ("  DEGRADED" if degraded else "")
             self.pictures.submit(self.out_dir / "frames" / f"frame-{frame_id:05d}.png", frame_picture,

@@ -56,6 +56,26 @@ def add_record_argument(parser: argparse.ArgumentParser, what: str) -> None:
                              "(needs pip install 'skyseg-edge[record]'; docs/recording.md)")
 
 
+def add_web_argument(parser: argparse.ArgumentParser) -> None:
+    """`--web HOST:PORT`: the leader's live view (docs/recording.md)."""
+    parser.add_argument("--web", metavar="HOST:PORT",
+                        help="serve a read-only live view of the mission on HOST:PORT (PORT alone: 127.0.0.1); "
+                             "beyond loopback only over TLS with --secure (needs pip install 'skyseg-edge[web]')")
+
+
+def _check_web(address: str, secure_dir: str | None) -> None:
+    from skyseg_edge.live.server import WebAddressError, check_web_address
+
+    try:
+        check_web_address(address, secure_dir)
+    except WebAddressError as error:
+        raise UsageError("--web", str(error)) from None
+    try:
+        import aiohttp  # noqa: F401  (only whether it is there)
+    except ImportError:
+        raise UsageError("--web", "the live view needs aiohttp: pip install 'skyseg-edge[web]'") from None
+
+
 def _check_record(path: str) -> None:
     """`--record` names a .mcap file in a folder that can be written, and mcap is installed."""
     if Path(path).suffix != ".mcap" or Path(path).name == ".mcap":
@@ -133,6 +153,9 @@ def check_node_arguments(args: argparse.Namespace, command: str) -> None:
         check_writable_folder("--scene-cache", args.scene_cache)
     if getattr(args, "record", None):
         _check_record(args.record)
+    if getattr(args, "web", None):
+        secure = "issued for the run" if command == "swarm" and not args.insecure else getattr(args, "secure", None)
+        _check_web(args.web, secure)
     if args.torch_device != "cpu":
         from skyseg_edge.models import torch_device
 

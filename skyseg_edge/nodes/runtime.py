@@ -102,6 +102,34 @@ def open_recorder(args: argparse.Namespace, node: str):
         raise CommandError(f"cannot record to {args.record}: {error}") from error
 
 
+def open_live_view(args: argparse.Namespace):
+    """The leader's started `LiveView` for `--web HOST:PORT` (a context manager that stops it),
+    over TLS with the leader's identity under `--secure DIR`; a `nullcontext` of None without
+    `--web`; CommandError if the address cannot be bound."""
+    import contextlib
+
+    if not getattr(args, "web", None):
+        return contextlib.nullcontext()
+    from skyseg_edge.certs import identity_files
+    from skyseg_edge.live.server import LiveView, check_web_address, tls_context
+
+    host, port, tls = check_web_address(args.web, args.secure)
+    context = None
+    if tls:
+        identity = identity_files(args.secure, "leader")
+        try:
+            context = tls_context(identity.certificate, identity.private_key)
+        except (OSError, ValueError) as error:
+            raise CommandError(f"cannot serve the live view over TLS with {identity.certificate}: {error}") from error
+    live = LiveView(host, port, swarm=args.swarm, frames=args.frames, followers=args.followers,
+                    ssl_context=context)
+    try:
+        live.start()
+    except OSError as error:
+        raise CommandError(f"cannot serve the live view on {host}:{port}: {error.strerror or error}") from error
+    return contextlib.closing(live)
+
+
 def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Radio, recorder=None):
     """The node's Transport (a context manager) with its Zenoh settings from `args`, for the
     swarm's followers 1..`--followers`, in real time under `--pace realtime`, with its role and

@@ -1,0 +1,111 @@
+"""The leader's live view (`--web HOST:PORT`) during a real mission on loopback."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import time
+import urllib.error
+import urllib.request
+
+import cv2
+import numpy as np
+import pytest
+
+from skyseg_edge.transport import free_loopback_ports
+from swarm_support import random_weights, skyseg, start, stop_all, wait_for
+from test_report import Page
+
+pytest.importorskip("aiohttp")
+pytestmark = pytest.mark.slow
+
+FRAMES = 3
+
+
+def _get(url: str, data: bytes | None = None) -> tuple[int, bytes]:
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, data=data), timeout=10) as response:
+            return response.status, response.read()
+    except urllib.error.HTTPError as error:
+        return error.code, error.read()
+
+
+def _state(base: str) -> dict | None:
+    try:
+        return json.loads(_get(base + "state.json")[1])
+    except (OSError, ValueError):
+        return None
+
+
+def _chromium():
+    webdriver = pytest.importorskip("selenium.webdriver")
+    if shutil.which("chromedriver") is None or shutil.which("chromium") is None:
+        return None
+    options = webdriver.ChromeOptions()
+    options.binary_location = shutil.which("chromium")
+    for argument in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1300,1100"):
+        options.add_argument(argument)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(service=webdriver.ChromeService(executable_path=shutil.which("chromedriver")),
+                            options=options)
+
+
+def test_the_live_page_follows_a_flying_mission_read_only(tmp_path):
+    (tmp_path / "weights").mkdir()
+    leader, follower = random_weights(tmp_path / "weights")
+    port = free_loopback_ports(1)[0]
+    base = f"http://127.0.0.1:{port}/"
+    swarm = start(skyseg("swarm", "--followers", "1", "--frames", str(FRAMES), "--out", str(tmp_path / "out"),
+                         "--quiet", "--insecure", "--no-pictures", "--leader-weights", str(leader),
+                         "--follower-weights", str(follower), "--web", f"127.0.0.1:{port}"), tmp_path / "swarm.log")
+    browser = None
+    try:
+        wait_for(lambda: _state(base) is not None or swarm.poll() is not None, 120, "the live view")
+        status, page = _get(base)
+        assert status == 200 and b"skyseg-edge live" in page
+        for tag, attrs in Page(page.decode()).tags:  # nothing loads from elsewhere
+            for name, value in attrs.items():
+                if name in ("src", "href"):
+                    assert value.startswith("data:"), (tag, name, value)
+        assert _get(base, data=b"x")[0] == 405 and _get(base + "state.json", data=b"x")[0] == 405, "read-only"
+        browser = _chromium()
+        if browser is not None:
+            browser.get(base)
+        frames_seen = []
+        wait_for(lambda: (s := _state(base)) is not None and s["frame"] is not None, 180, "a first frame")
+        first = _state(base)
+        assert first["state"] == "flying" and first["followers_expected"] == 1 and first["followers_alive"] == [1]
+        assert {s["stage"] for s in first["stages"]} >= {"leader_inference", "fusion", "e2e"}
+        assert any(link["link"] == "follower-1->leader" for link in first["links"])
+        status, png = _get(base + "fused.png")
+        assert status == 200 and cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).shape == (800, 1200, 3)
+        if browser is not None:
+            wait_for(lambda: browser.execute_script(
+                "const i = document.getElementById('fused'); return i.complete && i.naturalWidth > 0"), 30,
+                "the page to show the latest fused map")
+        while swarm.poll() is None and (state := _state(base)) is not None:
+            if not frames_seen or frames_seen[-1] != state["frame"]:
+                frames_seen.append(state["frame"])
+                if browser is not None and state["frame"] > first["frame"]:
+                    wait_for(lambda: f"frame {state['frame']} of" in browser.find_element("id", "status").text
+                             or swarm.poll() is not None, 30, "the page to update")
+                    browser.save_screenshot(str(tmp_path / "live.png"))
+            time.sleep(0.2)
+        assert len(frames_seen) >= 2 and frames_seen == sorted(frames_seen), frames_seen
+        if browser is not None:
+            errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"
+                      and "state.json" not in e["message"]]  # the leader gone at the end of the mission
+            assert not errors, errors
+        assert swarm.wait(timeout=120) == 0, (tmp_path / "swarm.log").read_text()[-2000:]
+    finally:
+        if browser is not None:
+            browser.quit()
+        stop_all([swarm])
+
+
+def test_a_live_view_beyond_loopback_without_tls_is_refused_before_anything_starts(tmp_path):
+    completed = subprocess.run(skyseg("leader", "--web", "0.0.0.0:8080", "--out", str(tmp_path)),
+                               capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 2 and completed.stderr.count("\n") == 1
+    assert "only over TLS" in completed.stderr and not (tmp_path / "status.json").exists()
