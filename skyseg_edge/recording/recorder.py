@@ -35,7 +35,7 @@ import cv2
 import msgpack
 import numpy as np
 
-from skyseg_edge.data import colorize
+from skyseg_edge.data import palette
 from skyseg_edge.protocol.codec import MAX_HEADER_BYTES
 from skyseg_edge.recording import schemas
 from skyseg_edge.transport import keys
@@ -56,11 +56,29 @@ def _timestamp(wall_ns: int) -> dict[str, int]:
     return {"sec": wall_ns // 1_000_000_000, "nsec": wall_ns % 1_000_000_000}
 
 
-def _png(rgb: np.ndarray) -> bytes:
-    encoded, png = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+#: zlib level of the maps' PNGs: 1 encodes a 1200x800 map several times faster than the default
+#: 3, and label maps compress well at any level.
+PNG_LEVEL = 1
+#: JPEG quality of the leader's capture (a photo: JPEG is a tenth of its PNG).
+JPEG_QUALITY = 90
+
+
+def _encoded(rgb: np.ndarray, image_format: str) -> bytes:
+    bgr = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
+    if image_format == "png":
+        encoded, data = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+    else:
+        encoded, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not encoded:
-        raise ValueError("cannot encode a PNG")
-    return png.tobytes()
+        raise ValueError(f"cannot encode a {image_format}")
+    return data.tobytes()
+
+
+def _map_colours(labels: np.ndarray, num_classes: int) -> np.ndarray:
+    """`colorize` through a lookup table: the maps of a frame the leader fused hold classes only."""
+    lut = np.zeros((1, 256, 3), np.uint8)
+    lut[0, :num_classes] = palette(num_classes)
+    return cv2.LUT(cv2.cvtColor(labels.astype(np.uint8), cv2.COLOR_GRAY2RGB), lut)
 
 
 def _colour(rgb: Sequence[int], alpha: float = 1.0) -> dict[str, float]:
@@ -206,11 +224,12 @@ class MissionRecorder:
 
     def _write_frame(self, record, image, coarse, fused, cells, num_classes, wall_ns) -> None:
         stamp = _timestamp(wall_ns)
-        for topic, frame_of_reference, rgb in ((schemas.IMAGE_TOPIC, "leader_camera", image),
-                                               (schemas.COARSE_TOPIC, "leader_camera", colorize(coarse, num_classes)),
-                                               (schemas.FUSED_TOPIC, "fused_map", colorize(fused, num_classes))):
-            self._viewer(topic, wall_ns, {"timestamp": stamp, "frame_id": frame_of_reference,
-                                          "data": base64.b64encode(_png(rgb)).decode("ascii"), "format": "png"})
+        for topic, frame_of_reference, rgb, image_format in (
+                (schemas.IMAGE_TOPIC, "leader_camera", image, "jpeg"),
+                (schemas.COARSE_TOPIC, "leader_camera", _map_colours(coarse, num_classes), "png"),
+                (schemas.FUSED_TOPIC, "fused_map", _map_colours(fused, num_classes), "png")):
+            self._viewer(topic, wall_ns, {"timestamp": stamp, "frame_id": frame_of_reference, "format": image_format,
+                                          "data": base64.b64encode(_encoded(rgb, image_format)).decode("ascii")})
         points, texts = [], []
         for follower_id, (x0, y0, x1, y1), arrived, rgb in cells:
             points.append({"timestamp": stamp, "type": schemas.LINE_LOOP,

@@ -68,7 +68,7 @@ COMPRESSED_IMAGE = {
     "title": "foxglove.CompressedImage", "description": "A compressed image", "type": "object",
     "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
                    "data": {"type": "string", "contentEncoding": "base64"},
-                   "format": {"type": "string", "description": "png"}},
+                   "format": {"type": "string", "description": "png (the maps) or jpeg (the capture)"}},
 }
 IMAGE_ANNOTATIONS = {
     "title": "foxglove.ImageAnnotations", "description": "Array of annotations for a 2D image", "type": "object",
