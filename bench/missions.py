@@ -73,6 +73,8 @@ class Mission:
     camera: str = "sdd"
     device: str = "tx2-maxn"
     link: str = "ideal"
+    #: Every node records its side (`--record`, docs/recording.md).
+    record: bool = False
 
     @property
     def name(self) -> str:
@@ -85,7 +87,7 @@ class Mission:
     def to_json(self) -> dict:
         return {"name": self.name, "followers": self.followers, "frames": self.frames,
                 "warmup_frames": self.warmup_frames, "camera": self.camera, "capture_hw": list(CAMERAS[self.camera]),
-                "grid": list(self.grid), "device": self.device, "link": self.link}
+                "grid": list(self.grid), "device": self.device, "link": self.link, "record": self.record}
 
 
 @dataclass
@@ -137,7 +139,8 @@ def _read_json_lines(path: Path) -> list[dict]:
 def fly(mission: Mission, options: Options, suite: str) -> Flown:
     """Run one mission with `python -m skyseg_edge swarm`; raise BenchError if it did not complete."""
     leader_weights, follower_weights = weights(options)
-    out_dir = options.runs_dir / suite / f"{mission.name}-{mission.camera}-{mission.link.replace(',', '_')}"
+    out_dir = options.runs_dir / suite / (f"{mission.name}-{mission.camera}-{mission.link.replace(',', '_')}"
+                                          + ("-record" if mission.record else ""))
     grid = mission.grid
     command = [
         sys.executable, "-m", "skyseg_edge", "swarm", "--quiet", "--no-pictures",
@@ -147,6 +150,7 @@ def fly(mission: Mission, options: Options, suite: str) -> Flown:
         "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
         "--scene-cache", str(options.runs_dir / "scenes"),
         "--deadline-ms", str(DEADLINE_MS), "--peer-wait-ms", str(PEER_WAIT_MS),
+        *(["--record", str(out_dir / "mission.mcap")] if mission.record else []),
     ]
     out_dir.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
