@@ -6,6 +6,7 @@ import base64
 import hashlib
 import json
 import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -184,3 +185,35 @@ def test_a_recording_that_is_not_one_is_one_error_line(tmp_path):
     completed = subprocess.run(skyseg("swarm", "--record", str(tmp_path / "x.bag")), capture_output=True, text=True,
                                timeout=60)
     assert completed.returncode == 2 and "ending in .mcap" in completed.stderr and completed.stderr.count("\n") == 1
+
+
+CUT_SHORT = """
+import os, sys, time
+import numpy as np
+from skyseg_edge.protocol import RefinementResult, encode
+from skyseg_edge.recording.recorder import MissionRecorder
+rng = np.random.default_rng(0)
+result = RefinementResult(frame_id=0, follower_id=1, patch=(0, 0), labels=rng.integers(0, 10, (400, 600)).astype(np.int16),
+                          probabilities=rng.random((400, 600), dtype=np.float32))
+recorder = MissionRecorder(sys.argv[1], node="leader", swarm="skyseg")
+for _ in range(5):
+    recorder.wire("received", "skyseg/result/1", encode(result, swarm="skyseg", sender="follower-1"), time.time_ns())
+time.sleep(2)  # the writer thread has written them; then the process dies without closing
+os._exit(1)
+"""
+
+
+def test_a_recording_cut_short_by_a_kill_still_reads_message_by_message(tmp_path):
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    path = tmp_path / "cut.mcap"
+    completed = subprocess.run([sys.executable, "-c", CUT_SHORT, str(path)], capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 1, completed.stderr
+    with open(path, "rb") as file, pytest.raises(EndOfFile):  # no summary, no footer: the stream ends early
+        messages = []
+        for record in StreamReader(file).records:
+            if isinstance(record, Message):
+                messages.append(record)
+    assert len(messages) == 5 and all(decode(m.data, expected_type=RefinementResult) for m in messages)

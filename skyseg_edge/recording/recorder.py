@@ -17,7 +17,8 @@ The callers only queue work: one background thread writes the file, so neither a
 nor the frame's path ever waits for a disk or a PNG encoder. The file is written as it goes
 (chunks, no compression: the arrays are the paper's bytes and float32 probabilities hardly
 compress); `close()` writes the index. A process killed before `close()` leaves a file without
-its summary, whose messages a streaming reader (`mcap.stream_reader.StreamReader`) still reads.
+its summary, whose messages a streaming reader (`mcap.stream_reader.StreamReader`) still reads
+up to the last chunk written (chunks of 1 MiB; a result fills one alone).
 """
 
 from __future__ import annotations
