@@ -109,3 +109,26 @@ def test_a_live_view_beyond_loopback_without_tls_is_refused_before_anything_star
                                capture_output=True, text=True, timeout=60)
     assert completed.returncode == 2 and completed.stderr.count("\n") == 1
     assert "only over TLS" in completed.stderr and not (tmp_path / "status.json").exists()
+
+
+def test_with_the_swarms_identities_the_page_is_served_over_tls_with_the_leaders_certificate(tmp_path):
+    import ssl
+
+    from skyseg_edge.certs import identity_files, issue_swarm
+    from skyseg_edge.live.server import LiveView, tls_context
+
+    issue_swarm(tmp_path, swarm="skyseg", followers=1)
+    identity = identity_files(tmp_path, "leader")
+    view = LiveView("127.0.0.1", 0, swarm="skyseg", frames=1, followers=1,
+                    ssl_context=tls_context(identity.certificate, identity.private_key))
+    view.start()
+    try:
+        trusting = ssl.create_default_context(cafile=str(identity.ca_certificate))
+        with urllib.request.urlopen(f"https://127.0.0.1:{view.port}/state.json", context=trusting, timeout=10) as reply:
+            assert json.loads(reply.read())["state"] == "waiting"
+        with pytest.raises(urllib.error.URLError, match="CERTIFICATE_VERIFY_FAILED"):
+            urllib.request.urlopen(f"https://127.0.0.1:{view.port}/", context=ssl.create_default_context(), timeout=10)
+        with pytest.raises((urllib.error.URLError, ConnectionError)):
+            urllib.request.urlopen(f"http://127.0.0.1:{view.port}/", timeout=10)
+    finally:
+        view.close()
