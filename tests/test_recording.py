@@ -35,12 +35,12 @@ def weights(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory, weights):
-    """An L-2F mission recorded by every node (plain TCP, so that a replayer can join later)."""
+    """An L-2F mission recorded by every node (mutual TLS, as a swarm flies by default)."""
     out = tmp_path_factory.mktemp("recorded")
     leader, follower = weights
     completed = subprocess.run(
         skyseg("swarm", "--followers", str(FOLLOWERS), "--frames", str(FRAMES), "--out", str(out), "--quiet",
-               "--insecure", "--leader-weights", str(leader), "--follower-weights", str(follower),
+               "--leader-weights", str(leader), "--follower-weights", str(follower),
                "--record", str(out / "mission.mcap")),
         capture_output=True, text=True, timeout=240,
     )
@@ -151,14 +151,16 @@ def test_the_viewer_channels_are_foxglove_schemas_and_the_fused_image_is_the_fus
 
 def test_replaying_a_missions_results_into_a_fresh_leader_gives_its_fused_maps_bit_for_bit(recorded, weights, tmp_path):
     leader_weights, _ = weights
-    endpoint = loopback_endpoint(free_loopback_ports(1)[0])
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
+    certs = str(recorded / "certs")  # the mission's identities: the replayer connects as follower-1
     out = tmp_path / "rerun"
     leader = start(skyseg("leader", "--followers", str(FOLLOWERS), "--frames", str(FRAMES), "--out", str(out),
-                          "--quiet", "--no-pictures", "--listen", endpoint, "--leader-weights", str(leader_weights)),
+                          "--quiet", "--no-pictures", "--listen", endpoint, "--secure", certs,
+                          "--leader-weights", str(leader_weights)),
                    tmp_path / "leader.log")
     try:
         replayed = subprocess.run(skyseg("replay", str(recorded / "mission.mcap"), "--pace", "answer",
-                                         "--connect", endpoint, "--wait-s", "120"),
+                                         "--connect", endpoint, "--secure", certs, "--wait-s", "120"),
                                   capture_output=True, text=True, timeout=240)
         assert replayed.returncode == 0, replayed.stdout + replayed.stderr
         assert leader.wait(timeout=60) == 0, (tmp_path / "leader.log").read_text()

@@ -4,7 +4,9 @@ By default the messages the recording node received are replayed (--direction se
 sent), at the pace they were recorded (--pace fast: as fast as possible; --pace answer: each
 recorded result when a live leader asks for its frame and follower). The replayer holds the
 liveliness tokens of the nodes it stands in for, and connects like a follower (by default to a
-leader on tcp/127.0.0.1:7447).
+leader on tcp/127.0.0.1:7447). Into a mutually authenticated swarm it connects with a
+follower's identity (--secure DIR, --identity follower-N: by default the first follower the
+recording names).
 
 Example (a leader re-run against the results a mission's leader received):
   skyseg-edge leader --followers 3 --frames 20 --out runs/rerun &
@@ -29,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replay what the recording node received or what it sent (default: %(default)s)")
     parser.add_argument("--wait-s", type=positive_float, default=60.0,
                         help="seconds to wait for a subscriber (or, with --pace answer, a leader) (default: %(default)s)")
+    parser.add_argument("--identity", metavar="follower-N",
+                        help="with --secure: whose identity of DIR the replayer connects with "
+                             "(default: the first follower the recording names)")
     add_zenoh_arguments(parser)
 
 
@@ -39,9 +44,6 @@ def run(args: argparse.Namespace) -> int:
 
     if not Path(args.recording).is_file():
         raise UsageError("recording", f"no file {args.recording}")
-    if args.secure:
-        raise UsageError("--secure", "the replayer has no identity of its own yet: replay into a plain-TCP "
-                                     "swarm, or name TLS settings in --zenoh-config")
     from skyseg_edge.recording.reader import Recording, RecordingError
     from skyseg_edge.recording.recorder import RecordingUnavailable
     from skyseg_edge.recording.replay import ReplayError, replay
@@ -53,6 +55,15 @@ def run(args: argparse.Namespace) -> int:
         recording = Recording(args.recording)
     except (RecordingError, RecordingUnavailable) as error:
         raise CommandError(str(error)) from None
+    if args.secure:  # zenoh_settings picks the follower identity of --id
+        identity = args.identity or min((m.sender for m in recording.wire_messages() if m.sender != "leader"),
+                                        default="follower-1")
+        role, _, number = identity.partition("-")
+        if role != FOLLOWER or not number.isdigit():
+            raise UsageError("--identity", f"expected follower-N, got {identity!r}")
+        args.id = int(number)
+        if not Path(args.secure, f"{identity}.pem").is_file():
+            raise UsageError("--secure", f"no identity of {identity} in {args.secure}")
     with recording, stop_on_signals() as stop:
         try:
             session = ReplaySession(zenoh_settings(args, FOLLOWER), swarm=recording.swarm)
