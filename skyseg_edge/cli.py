@@ -44,6 +44,8 @@ COMMANDS: dict[str, str] = {
     "router": "router",
     "certs": "certs",
     "config": "config",
+    "replay": "replay",
+    "report": "report",
 }
 
 

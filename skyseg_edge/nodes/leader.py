@@ -35,7 +35,7 @@ from skyseg_edge.emulation import DeviceClock, FrameTimes, Pace, StageTime
 from skyseg_edge.metrics import confusion_matrix, mean_iou
 from skyseg_edge.nodes import stages
 from skyseg_edge.nodes.admission import check_result
-from skyseg_edge.nodes.pictures import PictureWriter, frame_picture
+from skyseg_edge.nodes.pictures import PictureWriter, follower_colour, frame_picture
 from skyseg_edge.nodes.records import FrameLog, counter_delta, counter_totals
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.pipeline import LeaderModel, SelectionConfig, assign_cells, fuse_frame, leader_step, selection_rng
@@ -70,7 +70,7 @@ class LeaderNode:
 
     def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, *,
                  config: MissionConfig, frames: int, deadline_ms: float, out_dir: Path | None,
-                 pictures: bool = True, show_progress: bool = True):
+                 pictures: bool = True, show_progress: bool = True, recorder=None, live=None):
         self.world = world
         self.model = model
         self.transport = transport
@@ -87,6 +87,10 @@ class LeaderNode:
         self.silent: dict[int, int] = {}
         self.log = FrameLog(out_dir)
         self.pictures = PictureWriter() if pictures and out_dir is not None else None
+        #: A `MissionRecorder` that gets every frame's viewer channels (`--record`), or None.
+        self.recorder = recorder
+        #: A `LiveView` that follows the mission (`--web`), or None.
+        self.live = live
         self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
         self.selection = SelectionConfig.of_mission(config)
         #: The leader's byte counters at the last frame record, for the record's `leader_bytes`.
@@ -122,6 +126,8 @@ class LeaderNode:
         """`status.json` in the output folder, for whoever watches the mission (the swarm
         launcher): `waiting` (with the followers alive), `flying`, then `done` once every output
         is written, or `failed` with the reason."""
+        if self.live is not None:
+            self.live.set_state(state, self.alive)
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -306,11 +312,16 @@ class LeaderNode:
         }
         self._counted = counted
         self.log.add(record)
+        boxes = []
+        for fid, cell in assignment.items():
+            box = fused_boxes[cell.index(setup.grid)]
+            boxes.append((fid, (box.x0, box.y0, box.x1, box.y1), fid in arrivals))
+        coloured = [(*box, follower_colour(box[0])) for box in boxes]
+        if self.recorder is not None:  # encoded on the recorder's thread
+            self.recorder.frame(record, image, output.coarse_labels, fused.labels, coloured, self.model.num_classes)
+        if self.live is not None:  # encoded on the server's thread, when a page asks
+            self.live.update(record, fused.labels, coloured, self.model.num_classes)
         if self.pictures is not None:
-            boxes = []
-            for fid, cell in assignment.items():
-                box = fused_boxes[cell.index(setup.grid)]
-                boxes.append((fid, (box.x0, box.y0, box.x1, box.y1), fid in arrivals))
             title = f"frame {frame_id}  scene {index}  mIoU {record['miou']:.1f}%" + ("  DEGRADED" if degraded else "")
             self.pictures.submit(self.out_dir / "frames" / f"frame-{frame_id:05d}.png", frame_picture,
                                  image, output.coarse_labels, fused.labels, ground_truth, boxes, title)

@@ -86,10 +86,55 @@ def load_weights(explicit: str, role: str):
 _RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 
 
-def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Radio):
+def open_recorder(args: argparse.Namespace, node: str):
+    """The node's `MissionRecorder` for `--record FILE.mcap` (a context manager), or a
+    `nullcontext` of None without it; CommandError if the file cannot be written."""
+    import contextlib
+
+    if not getattr(args, "record", None):
+        return contextlib.nullcontext()
+    from skyseg_edge.recording.recorder import MissionRecorder, RecordingUnavailable
+
+    mission = {name: value for name, value in vars(args).items() if not name.startswith("_")}
+    try:
+        return MissionRecorder(args.record, node=node, swarm=args.swarm, mission=mission)
+    except (OSError, RecordingUnavailable) as error:
+        raise CommandError(f"cannot record to {args.record}: {error}") from error
+
+
+def open_live_view(args: argparse.Namespace):
+    """The leader's started `LiveView` for `--web HOST:PORT` (a context manager that stops it),
+    over TLS with the leader's identity under `--secure DIR`; a `nullcontext` of None without
+    `--web`; CommandError if the address cannot be bound."""
+    import contextlib
+
+    if not getattr(args, "web", None):
+        return contextlib.nullcontext()
+    from skyseg_edge.certs import identity_files
+    from skyseg_edge.live.server import LiveView, check_web_address, tls_context
+
+    host, port, tls = check_web_address(args.web, args.secure)
+    context = None
+    if tls:
+        identity = identity_files(args.secure, "leader")
+        try:
+            context = tls_context(identity.certificate, identity.private_key)
+        except (OSError, ValueError) as error:
+            raise CommandError(f"cannot serve the live view over TLS with {identity.certificate}: {error}") from error
+    live = LiveView(host, port, swarm=args.swarm, frames=args.frames, followers=args.followers,
+                    ssl_context=context)
+    try:
+        live.start()
+    except OSError as error:
+        raise CommandError(f"cannot serve the live view on {host}:{port}: {error.strerror or error}") from error
+    return contextlib.closing(live)
+
+
+def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Radio, recorder=None):
     """The node's Transport (a context manager) with its Zenoh settings from `args`, for the
     swarm's followers 1..`--followers`, in real time under `--pace realtime`, with its role and
-    id claimed (`Transport.claim`); CommandError if Zenoh refuses the settings (a port in use, a
+    id claimed (`Transport.claim`), every payload it puts or takes handed to `recorder` (a
+    `MissionRecorder`, or None); CommandError if Zenoh refuses the settings (a port in use, a
     configuration file it rejects) or another live process holds the id."""
     from skyseg_edge.emulation import Pace
     from skyseg_edge.transport import NodeIdTaken, Transport
@@ -97,7 +142,8 @@ def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Rad
 
     try:
         transport = Transport(zenoh_settings(args, role), swarm=args.swarm, role=role, node_id=node_id, radio=radio,
-                              followers=args.followers, realtime=args.pace is Pace.REALTIME)
+                              followers=args.followers, realtime=args.pace is Pace.REALTIME,
+                              tap=recorder.wire if recorder is not None else None)
     except (ConnectionError, ValueError) as error:
         raise CommandError(_RUST_LOCATION.sub("", str(error))) from error
     try:
