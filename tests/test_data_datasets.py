@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from skyseg_edge.data import FLOODNET_CLASSES, SDD_CLASSES, SPLITS, CameraSetup, DatasetError, open_dataset
+from skyseg_edge.data import FLOODNET_CLASSES, IGNORE_INDEX, SDD_CLASSES, SPLITS, CameraSetup, DatasetError, open_dataset
 from skyseg_edge.data.datasets import (
     FLOODNET_NOMINAL_GEO,
     SDD_NOMINAL_GEO,
@@ -255,3 +255,76 @@ def test_sdd_holds_out_10_percent_each_for_val_and_test_at_least_one_from_3_imag
     assert sizes(3) == {"train": 1, "val": 1, "test": 1}
     assert sizes(2) == {"train": 2, "val": 0, "test": 0}
     assert list(range(400)[_holdout_slices(400)["test"]]) == list(range(360, 400))
+
+
+# The original release of the Semantic Drone Dataset: RGB label maps and a class table.
+
+def test_sdd_original_release_reads_rgb_label_maps_through_its_class_table(tmp_path):
+    from dataset_fixtures import block_labels, write_sdd_original
+
+    write_sdd_original(tmp_path, count=5)
+    train = open_dataset(f"sdd:{tmp_path}", "train")
+    assert train.class_names == SDD_CLASSES and train.camera == CameraSetup() and train.skipped == []
+    assert [scene.name for scene in train] == ["000", "001", "002"]
+    expected = block_labels(1, 23, (80, 120))
+    expected[:5, :5] = IGNORE_INDEX  # the table's "conflicting" row: no class, ignored
+    np.testing.assert_array_equal(train[1].labels, expected)
+    assert train[1].geo == SDD_NOMINAL_GEO
+    assert [s.name for s in open_dataset(f"sdd:{tmp_path}", "test")] == ["004"]
+
+
+def test_sdd_original_release_takes_its_classes_from_the_table(tmp_path):
+    from dataset_fixtures import original_rgb_labels, write_class_table, write_rgb
+
+    folder = tmp_path / "training_set"
+    write_class_table(folder / "gt" / "semantic" / "class_dict.csv", names=("ground", "roof", "car"),
+                      conflicting=False)
+    labels = np.repeat(np.array([[0, 1, 2, 1]], np.uint8), 40, axis=0).repeat(10, axis=1)
+    write_rgb(folder / "images" / "a.jpg", _image(0, labels.shape))
+    write_rgb(folder / "gt" / "semantic" / "label_images" / "a.png", original_rgb_labels(labels, 3))
+    dataset = open_dataset(f"sdd:{tmp_path}", "train")
+    assert dataset.class_names == ("ground", "roof", "car")
+    np.testing.assert_array_equal(dataset[0].labels, labels)
+
+
+def test_sdd_original_release_colours_outside_the_table_are_reported(tmp_path):
+    from dataset_fixtures import original_rgb_labels, write_rgb, write_sdd_original
+
+    write_sdd_original(tmp_path, count=1)
+    folder = tmp_path / "semantic_drone_dataset" / "training_set"
+    rgb = original_rgb_labels(np.zeros((80, 120), np.uint8), 23)
+    rgb[10, 10] = (1, 2, 3)
+    write_rgb(folder / "gt" / "semantic" / "label_images" / "000.png", rgb)
+    write_rgb(folder / "images" / "001.jpg", _image(1, (80, 120)))
+    _write_labels(folder / "gt" / "semantic" / "label_images" / "001.png", np.zeros((80, 120), np.uint8))
+    dataset = open_dataset(f"sdd:{tmp_path}", "train")
+    assert "expected RGB colours of" in _bad_paths(dataset)["001.png"]
+    with pytest.raises(DatasetError, match=r"label colours \[\(1, 2, 3\)\] are not in .*class_dict.csv"):
+        dataset[0]
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    (None, "no class table"),
+    ("name, r, g, b\nroad, 1, 2\n", "row 1: expected name, r, g, b"),
+    ("road, 1, 2, 300\n", "row 1: expected name, r, g, b"),
+    ("road, 1, 2, 3\ncar, 1, 2, 3\n", "colour (1, 2, 3) of 'car' is given twice"),
+])
+def test_sdd_original_release_bad_class_table_is_one_clear_error(tmp_path, table, message):
+    from dataset_fixtures import write_rgb
+
+    folder = tmp_path / "training_set"
+    write_rgb(folder / "images" / "a.jpg", _image(0))
+    write_rgb(folder / "gt" / "semantic" / "label_images" / "a.png", _image(0))
+    if table is not None:
+        (folder / "gt" / "semantic" / "class_dict.csv").write_text(table)
+    with pytest.raises(DatasetError) as error:
+        open_dataset(f"sdd:{tmp_path}", "train")
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_sdd_original_release_without_label_maps_says_where_they_belong(tmp_path):
+    from dataset_fixtures import write_rgb
+
+    write_rgb(tmp_path / "training_set" / "images" / "a.jpg", _image(0))
+    with pytest.raises(DatasetError, match="training_set/gt/semantic/label_images"):
+        open_dataset(f"sdd:{tmp_path}", "train")

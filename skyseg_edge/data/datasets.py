@@ -4,8 +4,11 @@
 - `synthetic`, `synthetic:SEED` or `synthetic:SEED:N`: generated scenes of family SEED (default
   0); each split uses its own range of scene indices (`SYNTHETIC_SPLITS`), N scenes (default:
   train 2000, val 100, test 100);
-- `sdd:PATH`: the Semantic Drone Dataset (`original_images/*.jpg`,
-  `label_images_semantic/*.png`; 23 classes; 6000x4000, seen by the leader at 600x400);
+- `sdd:PATH`: the Semantic Drone Dataset in either layout: Kaggle's (`original_images/*.jpg`,
+  `label_images_semantic/*.png` of class indices; `SDD_CLASSES`) or the original release's
+  (`training_set/images/*.jpg`, RGB label maps `training_set/gt/semantic/label_images/*.png`, the
+  class table `class_dict.csv` of name, r, g, b rows); 23 classes; 6000x4000, seen by the leader
+  at 600x400;
 - `floodnet:PATH`: FloodNet-Supervised (`<split>/<split>-org-img/*.jpg`,
   `<split>/<split>-label-img/*_lab.png`; 10 classes; 4000x3000, seen at 400x300).
 
@@ -21,6 +24,8 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import csv
 
 import cv2
 import numpy as np
@@ -137,16 +142,22 @@ class _Pair:
 
 
 class FolderDataset(Dataset):
-    """Image and label-map files on disk, checked at open time, decoded when asked for."""
+    """Image and label-map files on disk, checked at open time, decoded when asked for.
+
+    Label maps hold class indices, or, with `colors`, RGB colours: `colors` is a `ColorTable`
+    that turns each colour into its class index (or IGNORE_INDEX).
+    """
 
     def __init__(
-        self, name: str, pairs: list[_Pair], class_names, camera: CameraSetup, geo: GeoReference, skipped
+        self, name: str, pairs: list[_Pair], class_names, camera: CameraSetup, geo: GeoReference, skipped,
+        colors: ColorTable | None = None,
     ):
         self.name, self.class_names, self.camera, self.geo = name, tuple(class_names), camera, geo
+        self.colors = colors
         self.skipped = list(skipped)
         self.pairs = []
         for pair in pairs:
-            problem = _pair_problem(pair)
+            problem = _pair_problem(pair, colors)
             if problem:
                 self.skipped.append((str(problem[0]), problem[1]))
             else:
@@ -158,7 +169,7 @@ class FolderDataset(Dataset):
     def _load(self, i: int) -> Scene:
         pair = self.pairs[i]
         try:
-            image, labels = _read_pair(pair, len(self.class_names))
+            image, labels = _read_pair(pair, len(self.class_names), self.colors)
         except _Unreadable as error:
             if error.entry not in self.skipped:
                 self.skipped.append(error.entry)
@@ -173,7 +184,27 @@ class FolderDataset(Dataset):
                 continue
 
 
-def _pair_problem(pair: _Pair) -> tuple[Path, str] | None:
+@dataclass(frozen=True)
+class ColorTable:
+    """RGB label colours -> class indices: `keys` (K,) int64, r << 16 | g << 8 | b, sorted, and
+    `indices` (K,) uint8, the class index (or IGNORE_INDEX) of each; `source` names the file."""
+
+    keys: np.ndarray
+    indices: np.ndarray
+    source: str
+
+    def decode(self, rgb: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+        """(H, W, 3) uint8 RGB -> (H, W) uint8 class indices, and up to 5 colours not in the table."""
+        key = (rgb[..., 0].astype(np.int64) << 16) | (rgb[..., 1].astype(np.int64) << 8) | rgb[..., 2]
+        position = np.clip(np.searchsorted(self.keys, key), 0, len(self.keys) - 1)
+        known = self.keys[position] == key
+        if not known.all():
+            unknown = np.unique(key[~known])[:5]
+            return np.empty(0, np.uint8), [(int(k >> 16), int(k >> 8 & 255), int(k & 255)) for k in unknown]
+        return self.indices[position], []
+
+
+def _pair_problem(pair: _Pair, colors: ColorTable | None = None) -> tuple[Path, str] | None:
     """(path, reason) if a pair's headers show it cannot be used, else None."""
     try:
         image = read_image_header(pair.image)
@@ -183,7 +214,9 @@ def _pair_problem(pair: _Pair) -> tuple[Path, str] | None:
         labels = read_image_header(pair.labels)
     except (OSError, ValueError) as error:
         return pair.labels, f"unreadable label map: {error}"
-    if labels.palette or labels.channels != 1:
+    if colors is not None and labels.channels != 3:
+        return pair.labels, f"label map has {labels.channels} channels; expected RGB colours of {colors.source}"
+    if colors is None and (labels.palette or labels.channels != 1):
         kind = "a palette image" if labels.palette else f"{labels.channels} channels"
         return pair.labels, f"label map has {kind}; expected single-channel class indices"
     if labels.hw != image.hw:
@@ -194,10 +227,12 @@ def _pair_problem(pair: _Pair) -> tuple[Path, str] | None:
     return None
 
 
-def _read_pair(pair: _Pair, num_classes: int) -> tuple[np.ndarray, np.ndarray]:
+def _read_pair(pair: _Pair, num_classes: int, colors: ColorTable | None = None) -> tuple[np.ndarray, np.ndarray]:
     bgr = cv2.imread(str(pair.image), cv2.IMREAD_COLOR)
     if bgr is None:
         raise _Unreadable(pair.image, "cannot decode image")
+    if colors is not None:
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), _read_color_labels(pair, bgr.shape[:2], colors)
     labels = cv2.imread(str(pair.labels), cv2.IMREAD_UNCHANGED)
     if labels is None or labels.ndim != 2:
         raise _Unreadable(pair.labels, "cannot decode label map as single-channel class indices")
@@ -213,6 +248,21 @@ def _read_pair(pair: _Pair, num_classes: int) -> tuple[np.ndarray, np.ndarray]:
             pair.labels, f"label values {values} outside 0..{num_classes - 1} and {IGNORE_INDEX}"
         )
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), labels.astype(np.uint8)
+
+
+def _read_color_labels(pair: _Pair, image_hw: tuple[int, int], colors: ColorTable) -> np.ndarray:
+    bgr = cv2.imread(str(pair.labels), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise _Unreadable(pair.labels, "cannot decode label map")
+    if bgr.shape[:2] != image_hw:
+        raise _Unreadable(
+            pair.labels,
+            f"label map is {bgr.shape[1]}x{bgr.shape[0]} but its image is {image_hw[1]}x{image_hw[0]}",
+        )
+    labels, unknown = colors.decode(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    if unknown:
+        raise _Unreadable(pair.labels, f"label colours {unknown} are not in {colors.source}")
+    return labels
 
 
 def _listing(folder: Path, limit: int = 12) -> str:
@@ -250,11 +300,57 @@ def _holdout_slices(n: int) -> dict[str, slice]:
     return {"train": slice(0, n - 2 * k), "val": slice(n - 2 * k, n - k), "test": slice(n - k, n)}
 
 
+#: Folders under `sdd:PATH` where the data set's own folders may be (Kaggle's copy nests them).
 SDD_LAYOUTS = (".", "semantic_drone_dataset", "dataset/semantic_drone_dataset")
+#: The original release: images, RGB label maps and the class table (name, r, g, b rows).
+SDD_ORIGINAL_IMAGES = Path("training_set/images")
+SDD_ORIGINAL_LABELS = Path("training_set/gt/semantic/label_images")
+SDD_CLASS_TABLE_PLACES = (Path("training_set/gt/semantic"), Path("training_set"), Path("."))
+SDD_CLASS_TABLE_GLOB = "class_dict*.csv"
+#: The class table's row for pixels the annotators did not agree on: not a class of the 23
+#: (`SDD_CLASSES`), so its pixels are ignored.
+SDD_CONFLICTING = "conflicting"
 
 
-def open_sdd(path: Path, split: str) -> FolderDataset:
-    """The Semantic Drone Dataset under `path` (or its `semantic_drone_dataset/` subfolder)."""
+def read_class_table(path: Path) -> tuple[tuple[str, ...], ColorTable]:
+    """A `class_dict.csv`: an optional header row, then `name, r, g, b` per class in index order.
+    A row named `conflicting` maps to IGNORE_INDEX. Raises DatasetError saying what is wrong."""
+    try:
+        rows = [[cell.strip() for cell in row] for row in csv.reader(path.read_text().splitlines())]
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        raise DatasetError(f"cannot read the class table {path}: {error}") from None
+    rows = [row for row in rows if any(row)]
+    if rows and [cell.lower() for cell in rows[0]] == ["name", "r", "g", "b"]:
+        rows = rows[1:]
+    names: list[str] = []
+    keys: list[int] = []
+    indices: list[int] = []
+    for number, row in enumerate(rows, 1):
+        try:
+            if len(row) != 4 or not row[0]:
+                raise ValueError
+            r, g, b = (int(cell) for cell in row[1:])
+            if not all(0 <= c <= 255 for c in (r, g, b)):
+                raise ValueError
+        except ValueError:
+            raise DatasetError(f"class table {path}, row {number}: expected name, r, g, b (0..255), got {row}") from None
+        key = r << 16 | g << 8 | b
+        if key in keys:
+            raise DatasetError(f"class table {path}: colour ({r}, {g}, {b}) of {row[0]!r} is given twice")
+        keys.append(key)
+        if row[0] == SDD_CONFLICTING:
+            indices.append(IGNORE_INDEX)
+        else:
+            indices.append(len(names))
+            names.append(row[0])
+    if not 1 <= len(names) < IGNORE_INDEX:
+        raise DatasetError(f"class table {path} names {len(names)} classes; expected 1..{IGNORE_INDEX - 1}")
+    order = np.argsort(keys)
+    table = ColorTable(np.asarray(keys, np.int64)[order], np.asarray(indices, np.uint8)[order], str(path))
+    return tuple(names), table
+
+
+def _sdd_kaggle(path: Path, split: str) -> FolderDataset | None:
     root = next(
         (
             path / sub
@@ -264,10 +360,7 @@ def open_sdd(path: Path, split: str) -> FolderDataset:
         None,
     )
     if root is None:
-        raise DatasetError(
-            f"sdd:{path} is not a Semantic Drone Dataset folder: expected original_images/*.jpg and "
-            f"label_images_semantic/*.png in it (or in {' or '.join(SDD_LAYOUTS[1:])}/); found: {_listing(path)}"
-        )
+        return None
     images = _images_in(root / "original_images")
     if not images:
         raise DatasetError(
@@ -276,6 +369,46 @@ def open_sdd(path: Path, split: str) -> FolderDataset:
     images = images[_holdout_slices(len(images))[split]]
     pairs, skipped = _pairs(images, lambda image: root / "label_images_semantic" / f"{image.stem}.png")
     return FolderDataset(f"sdd:{path}", pairs, SDD_CLASSES, CameraSetup(), SDD_NOMINAL_GEO, skipped)
+
+
+def _sdd_original(path: Path, split: str) -> FolderDataset | None:
+    root = next((path / sub for sub in SDD_LAYOUTS if (path / sub / SDD_ORIGINAL_IMAGES).is_dir()), None)
+    if root is None:
+        return None
+    if not (root / SDD_ORIGINAL_LABELS).is_dir():
+        raise DatasetError(
+            f"sdd:{path}: expected the RGB label maps in {root / SDD_ORIGINAL_LABELS} next to "
+            f"{root / SDD_ORIGINAL_IMAGES}; found in {root / 'training_set'}: {_listing(root / 'training_set')}"
+        )
+    tables = [table for place in SDD_CLASS_TABLE_PLACES for table in sorted((root / place).glob(SDD_CLASS_TABLE_GLOB))]
+    if not tables:
+        raise DatasetError(
+            f"sdd:{path}: no class table ({SDD_CLASS_TABLE_GLOB}: name, r, g, b rows) in "
+            f"{', '.join(str(root / place) for place in SDD_CLASS_TABLE_PLACES)}"
+        )
+    class_names, colors = read_class_table(tables[0])
+    images = _images_in(root / SDD_ORIGINAL_IMAGES)
+    if not images:
+        raise DatasetError(f"sdd:{path}: expected {SDD_ORIGINAL_IMAGES}/*.jpg; found: "
+                           f"{_listing(root / SDD_ORIGINAL_IMAGES)}")
+    images = images[_holdout_slices(len(images))[split]]
+    pairs, skipped = _pairs(images, lambda image: root / SDD_ORIGINAL_LABELS / f"{image.stem}.png")
+    return FolderDataset(f"sdd:{path}", pairs, class_names, CameraSetup(), SDD_NOMINAL_GEO, skipped, colors)
+
+
+def open_sdd(path: Path, split: str) -> FolderDataset:
+    """The Semantic Drone Dataset under `path` (or its `semantic_drone_dataset/` subfolder), in
+    Kaggle's layout or the original release's."""
+    dataset = _sdd_kaggle(path, split)
+    if dataset is None:  # not `or`: a data set of no scenes (an empty split) is falsy
+        dataset = _sdd_original(path, split)
+    if dataset is None:
+        raise DatasetError(
+            f"sdd:{path} is not a Semantic Drone Dataset folder: expected original_images/*.jpg and "
+            f"label_images_semantic/*.png, or {SDD_ORIGINAL_IMAGES}/*.jpg and {SDD_ORIGINAL_LABELS}/*.png "
+            f"(in it or in {' or '.join(SDD_LAYOUTS[1:])}/); found: {_listing(path)}"
+        )
+    return dataset
 
 
 def open_floodnet(path: Path, split: str) -> FolderDataset:
