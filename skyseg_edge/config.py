@@ -13,7 +13,7 @@ import argparse
 import dataclasses
 from dataclasses import dataclass
 
-from skyseg_edge.arguments import non_negative_int
+from skyseg_edge.arguments import DATASET_HELP, non_negative_int
 from skyseg_edge.data import PAPER_CAMERAS, WEATHERS
 from skyseg_edge.fusion import FUSION_METHODS
 from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, SELECTORS, TOKEN_SCORES
@@ -95,7 +95,7 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
     d = MissionConfig()
     group = parser.add_argument_group("mission (every UAV of a swarm must agree on these)")
     group.add_argument("--dataset", default=d.dataset,
-                       help="synthetic[:SEED], sdd:PATH or floodnet:PATH (default: %(default)s)")
+                       help=f"{DATASET_HELP} (default: %(default)s)")
     group.add_argument("--split", default=d.split, choices=["train", "val", "test"], help="data split (default: %(default)s)")
     group.add_argument("--first-scene", type=int, default=d.first_scene, help="scene index of frame 0 (default: %(default)s)")
     group.add_argument("--corruption", default=d.corruption, choices=WEATHERS,

@@ -28,7 +28,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from skyseg_edge.arguments import STDOUT, THREADS_HELP, add_json_argument, positive_int, write_json_output
+from skyseg_edge.arguments import (
+    DATASET_HELP,
+    STDOUT,
+    THREADS_HELP,
+    add_json_argument,
+    positive_int,
+    write_json_output,
+)
 from skyseg_edge.data import WEATHERS
 
 HELP = "reproduce the paper's evaluation tables (overall, adaptation, followers, selectors, fusion, weights)"
@@ -58,8 +65,7 @@ def _weathers(text: str) -> tuple[str, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dataset", default="synthetic", help="synthetic[:SEED], sdd:PATH or floodnet:PATH "
-                        "(default: %(default)s)")
+    parser.add_argument("--dataset", default="synthetic", help=f"{DATASET_HELP} (default: %(default)s)")
     parser.add_argument("--split", choices=("val", "test"), default=None,
                         help="data split (default: test; val with --token-scores)")
     parser.add_argument("--frames", type=positive_int, default=None,

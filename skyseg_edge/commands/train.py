@@ -1,11 +1,21 @@
-"""Train a UAV role's model on the synthetic training split and write its fp16 checkpoint.
+"""Train a UAV role's model on a data set's training split and write its fp16 checkpoint.
 
-Roles: `leader` (SegFormer-B1 on 600x400 leader views), `follower` (DeepLabv3+ / MobileNetV2 on
-600x400 follower views of one 2x2 cell), `follower-segformer` (SegFormer-B1 on follower views,
-for the Seg_* fusion variants). `all` trains the three in turn. Views are rendered once into
---cache-dir; the training state is saved to --work-dir every --checkpoint-every steps, and
---resume carries on from it. The checkpoint lands in the package's weights/ unless --output says
-otherwise, with the LN/BN source statistics that adaptation starts from.
+Roles: `leader` (SegFormer-B1 on leader views), `follower` (DeepLabv3+ / MobileNetV2 on follower
+views of one 2x2 cell), `follower-segformer` (SegFormer-B1 on follower views, for the Seg_*
+fusion variants). `all` trains the three in turn. --dataset chooses the data (the synthetic
+scenes by default; sdd:PATH, floodnet:PATH): the classes and the camera are the data set's.
+--init starts from pretrained weights on disk: a transformers SegFormer / MiT checkpoint folder
+(save_pretrained layout) for the SegFormer roles, torchvision's MobileNetV2 weights file for the
+follower. Views are rendered once into --cache-dir; the training state is saved to --work-dir
+every --checkpoint-every steps, and --resume carries on from it. The checkpoint lands in the
+package's weights/ for the synthetic scenes unless --output says otherwise (another data set
+needs --output: the shipped checkpoints are never overwritten with other classes), with the
+LN/BN source statistics that adaptation starts from.
+
+Examples:
+  skyseg-edge train leader
+  skyseg-edge train leader --dataset sdd:~/data/sdd --init ~/models/mit-b1 --output sdd-leader.pt
+  skyseg-edge train follower --dataset sdd:~/data/sdd --init mobilenet_v2-b0353104.pth --output sdd-follower.pt
 """
 
 from __future__ import annotations
@@ -16,9 +26,17 @@ import json
 import shlex
 import sys
 
-from skyseg_edge.arguments import THREADS_HELP, add_deprecated_spelling, positive_int, size_type
+from skyseg_edge.arguments import (
+    DATASET_HELP,
+    THREADS_HELP,
+    CommandError,
+    UsageError,
+    add_deprecated_spelling,
+    positive_int,
+    size_type,
+)
 
-HELP = "train the leader / follower models on synthetic scenes"
+HELP = "train the leader / follower models (synthetic scenes, SDD, FloodNet; from scratch or pretrained)"
 
 #: Per-role defaults that differ from TrainConfig's (learning rate, steps).
 ROLE_DEFAULTS = {
@@ -31,13 +49,18 @@ ROLE_DEFAULTS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("role", choices=["leader", "follower", "follower-segformer", "all"])
+    parser.add_argument("--dataset", default="synthetic", help=f"{DATASET_HELP} (default: %(default)s)")
+    parser.add_argument("--init", metavar="PATH",
+                        help="start from pretrained weights: a transformers SegFormer / MiT checkpoint folder "
+                             "(SegFormer roles) or torchvision's MobileNetV2 weights file (follower); "
+                             "default: from scratch")
     parser.add_argument("--steps", type=int, help="optimiser steps (default 3000; follower-segformer 2000)")
     parser.add_argument("--batch-size", type=int, help="crops per step (default 8)")
     parser.add_argument("--crop", type=size_type(), help="training crop WIDTHxHEIGHT (default 256x256)")
     parser.add_argument("--lr", type=float, help="peak learning rate (default 6e-4; follower 1e-3)")
     parser.add_argument("--seed", type=int, help="random seed (default 0)")
-    parser.add_argument("--train-scenes", type=int, help="training scenes to render (default 600)")
-    parser.add_argument("--val-scenes", type=int, help="validation scenes (default 24)")
+    parser.add_argument("--train-scenes", type=int, help="training scenes to render, at most (default 600)")
+    parser.add_argument("--val-scenes", type=int, help="validation scenes, at most (default 24)")
     parser.add_argument("--val-every", type=int, help="validate every N steps (default 250)")
     parser.add_argument("--checkpoint-every", type=int, help="save the resumable state every N steps (default 100)")
     parser.add_argument("--threads", type=positive_int, help=f"{THREADS_HELP} (default 2)")
@@ -51,6 +74,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _check(args: argparse.Namespace, roles: list[str]) -> None:
+    """UsageError for values that cannot work, before any view is rendered or model built."""
+    from skyseg_edge.data import DatasetError, open_dataset
+
+    if args.output and len(roles) > 1:
+        raise UsageError("--output", "names one file; train one role at a time with it")
+    try:
+        open_dataset(args.dataset, "train")
+    except DatasetError as error:
+        raise UsageError("--dataset", str(error)) from None
+    if args.dataset.partition(":")[0] != "synthetic" and not args.output:
+        raise UsageError("--output", f"name the checkpoint file for {args.dataset}: without --output training "
+                                     "writes the shipped checkpoint, which the synthetic scenes' classes are for")
+    if args.init:
+        from pathlib import Path
+
+        if len(roles) > 1:
+            raise UsageError("--init", "pretrained weights fit one role's model; train one role at a time with it")
+        args.init = str(Path(args.init).expanduser())
+        if not Path(args.init).exists():
+            raise UsageError("--init", f"no file or folder {args.init}")
+
+
 def run(args: argparse.Namespace) -> int:
     from skyseg_edge.emulation import set_compute_threads
     from skyseg_edge.training import TrainConfig, train
@@ -59,18 +105,24 @@ def run(args: argparse.Namespace) -> int:
         "steps": args.steps, "batch_size": args.batch_size, "crop_hw": args.crop, "lr": args.lr,
         "seed": args.seed, "train_scenes": args.train_scenes, "val_scenes": args.val_scenes,
         "val_every": args.val_every, "checkpoint_every": args.checkpoint_every, "threads": args.threads,
-        "cache_dir": args.cache_dir, "work_dir": args.work_dir, "out": args.output,
+        "cache_dir": args.cache_dir, "work_dir": args.work_dir, "out": args.output, "dataset": args.dataset,
+        "init": args.init,
     }
     roles = list(ROLE_DEFAULTS) if args.role == "all" else [args.role]
-    if args.output and len(roles) > 1:
-        print("error: --output names one file; train one role at a time with it", file=sys.stderr)
-        return 2
+    _check(args, roles)
+    from skyseg_edge.models.pretrained import PretrainedError
+
     command = "skyseg-edge " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     for role in roles:
         values = {**ROLE_DEFAULTS[role], **{k: v for k, v in overrides.items() if v is not None}}
         config = dataclasses.replace(TrainConfig(role=role), **values)
         set_compute_threads(config.threads)
-        summary = train(config, resume=args.resume, show_progress=not args.quiet, command=command)
+        try:
+            summary = train(config, resume=args.resume, show_progress=not args.quiet, command=command)
+        except PretrainedError as error:
+            raise UsageError("--init", str(error)) from None
+        except ValueError as error:  # a scene that fails when decoded, no usable scene, a resume that differs
+            raise CommandError(str(error)) from None
         print(json.dumps({k: summary[k] for k in ("role", "model", "steps", "train_time_s", "val_miou")}))
         print(f"wrote {config.output_path}")
     return 0

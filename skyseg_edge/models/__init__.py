@@ -12,7 +12,7 @@ Also: fp16 checkpoints with metadata (`save_checkpoint`, `load_checkpoint`), the
 
 from skyseg_edge.models.base import SegmentationOutput
 from skyseg_edge.models.bn import BnLayout, bn_layout
-from skyseg_edge.models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from skyseg_edge.models.checkpoint import Checkpoint, CheckpointInfo, load_checkpoint, read_checkpoint_info, save_checkpoint
 from skyseg_edge.models.deeplab import IMAGE_POOLING_BN
 from skyseg_edge.models.device import torch_device
 from skyseg_edge.models.summary import describe
@@ -29,6 +29,7 @@ __all__ = [
     "MODEL_NAMES",
     "BnLayout",
     "Checkpoint",
+    "CheckpointInfo",
     "SegmentationOutput",
     "bn_layout",
     "count_flops",
@@ -37,6 +38,7 @@ __all__ = [
     "family",
     "image_to_tensor",
     "load_checkpoint",
+    "read_checkpoint_info",
     "save_checkpoint",
     "torch_device",
 ]

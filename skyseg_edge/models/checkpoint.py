@@ -76,6 +76,29 @@ def save_checkpoint(
         torch.save(payload, partial)
 
 
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """What a checkpoint is, without its model: read by `read_checkpoint_info`."""
+
+    model_name: str
+    num_classes: int
+    class_names: tuple[str, ...]
+
+
+def read_checkpoint_info(path: str | os.PathLike[str]) -> CheckpointInfo:
+    """The model name and classes of a checkpoint, without building the model: the file is
+    memory-mapped, so its tensors are not read. Errors as `load_checkpoint`'s."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except Exception as error:
+        raise ValueError(f"checkpoint {path} cannot be read as a torch file: {_load_failure(error)}") from error
+    _check_payload(payload, path)
+    return CheckpointInfo(payload["model_name"], payload["num_classes"], tuple(payload["class_names"]))
+
+
 def load_checkpoint(
     path: str | os.PathLike[str],
     *,

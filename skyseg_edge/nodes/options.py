@@ -5,6 +5,7 @@ argparse cannot make alone (`check_node_arguments`)."""
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import tempfile
 from pathlib import Path
@@ -15,6 +16,8 @@ from skyseg_edge.data.datasets import DatasetError, open_dataset
 from skyseg_edge.emulation import add_emulation_arguments
 from skyseg_edge.transport.keys import validate_swarm
 from skyseg_edge.transport.options import add_zenoh_arguments
+
+log = logging.getLogger(__name__)
 
 DEFAULT_DEADLINE_MS = 20_000.0
 DEFAULT_PEER_WAIT_MS = 5_000.0
@@ -80,8 +83,9 @@ def check_node_arguments(args: argparse.Namespace, command: str) -> None:
     """The values argparse cannot check alone, for `command` (`leader`, `follower` or `swarm`),
     before anything loads: the swarm name is one key chunk, the data set opens and holds the
     frames, the checkpoints and the Zenoh config file named exist, the output folders can be
-    written, a follower's id is one of the swarm's, this torch can use the --torch-device (torch
-    is imported for it only when that is not the CPU). Raises UsageError naming the option."""
+    written, a follower's id is one of the swarm's, this torch can use the --torch-device, and
+    last, each checkpoint the command flies (named or shipped) segments as many classes as the
+    data set has (`check_checkpoint_classes`). Raises UsageError naming the option."""
     if command == "follower" and not 1 <= args.id <= args.followers:
         raise UsageError("--id", f"{args.id} is not a follower of this swarm: ids are 1..{args.followers} (--followers)")
     try:
@@ -118,3 +122,28 @@ def check_node_arguments(args: argparse.Namespace, command: str) -> None:
             torch_device(args.torch_device)
         except ValueError as error:
             raise UsageError("--torch-device", str(error)) from None
+    for role in roles:
+        check_checkpoint_classes(f"--{role}-weights", getattr(args, f"{role}_weights"), role, dataset, args.dataset)
+
+
+def check_checkpoint_classes(option: str, weights: str, role: str, dataset, spec: str) -> None:
+    """UsageError unless the checkpoint a role flies (`weights`, else the shipped one) has as many
+    classes as `dataset`; a warning when the counts agree and the names do not. The file's header
+    only is read (`models.read_checkpoint_info`); a file that cannot be read is left to the
+    node's model load, which says why (exit code 1)."""
+    from skyseg_edge.models import DEFAULT_WEIGHTS, read_checkpoint_info
+
+    path = Path(weights) if weights else DEFAULT_WEIGHTS[role]
+    try:
+        info = read_checkpoint_info(path)
+    except (OSError, ValueError):
+        return
+    names = tuple(dataset.class_names)
+    which = f"{path}" if weights else f"the shipped {role} checkpoint {path}"
+    if info.num_classes != len(names):
+        raise UsageError(option, f"{which} segments {info.num_classes} classes but {spec} has {len(names)}; "
+                                 f"pass a checkpoint made for it (skyseg-edge train {role} --dataset {spec} "
+                                 f"--output FILE, or skyseg-edge models import)")
+    if info.class_names != names:
+        log.warning("%s names its %d classes %s; %s names them %s", which, len(names), ", ".join(info.class_names),
+                    spec, ", ".join(names))

@@ -1,9 +1,17 @@
-"""Training the swarm's models on the synthetic training split.
+"""Training the swarm's models on a data set's training split (`TrainConfig.dataset`, an
+`open_dataset` spec: the synthetic scenes by default, SDD or FloodNet folders).
 
 Roles (what each UAV runs, `ROLES`):
-- `leader`: SegFormer-B1 on leader views (the whole scene at 600x400);
-- `follower`: DeepLabv3+ / MobileNetV2 on follower views (one 2x2 cell at 600x400);
+- `leader`: SegFormer-B1 on leader views (the whole scene at the data set camera's leader size,
+  600x400 for the synthetic scenes and SDD, 400x300 for FloodNet);
+- `follower`: DeepLabv3+ / MobileNetV2 on follower views (one cell of the 2x2 grid at the
+  follower size);
 - `follower-segformer`: SegFormer-B1 on follower views (the paper's Seg_* fusion variants).
+
+The classes are the data set's (10 for the synthetic scenes and FloodNet, 23 for SDD). Models
+start from scratch, or from pretrained weights (`TrainConfig.init`, `models.pretrained`): a
+transformers SegFormer / MiT folder for the SegFormer roles, torchvision's MobileNetV2 ImageNet
+file for the DeepLabv3+ backbone.
 
 A model trained on follower views has the ground detail of a single high-cost UAV that sees the
 whole scene at 1200x800, so the single-UAV baselines of the evaluation are these models run on
@@ -31,11 +39,12 @@ import torch
 from torch.nn import functional as F
 
 from skyseg_edge.adapt import record_bn_statistics, record_ln_statistics
-from skyseg_edge.data import CameraSetup, FLOODNET_CLASSES
 from skyseg_edge.atomic import atomic_path
+from skyseg_edge.data import open_dataset
 from skyseg_edge.data.classes import IGNORE_INDEX
 from skyseg_edge.metrics import ConfusionAccumulator
 from skyseg_edge.models import DEFAULT_WEIGHTS, create, family, image_to_tensor, save_checkpoint
+from skyseg_edge.models.pretrained import init_from_pretrained
 from skyseg_edge.progress import Progress
 from skyseg_edge.training.augment import AugmentConfig, augment
 from skyseg_edge.training.views import ViewSet, build_views
@@ -69,6 +78,8 @@ class TrainConfig:
     checkpoint_every: int = 100
     threads: int = 2
     dataset: str = "synthetic"
+    #: Pretrained start: a transformers SegFormer / MiT folder or torchvision's MobileNetV2 file ("": from scratch).
+    init: str = ""
     cache_dir: str = ".cache/views"
     work_dir: str = ".cache/train"
     out: str = ""
@@ -136,6 +147,14 @@ def evaluate_views(model: torch.nn.Module, views: ViewSet, num_classes: int) -> 
     return confusion
 
 
+def source_statistics(model: torch.nn.Module, images) -> dict[str, torch.Tensor]:
+    """The LN (SegFormer) or BN (DeepLabv3+) source statistics that adaptation starts from, over
+    `images` (N, H, W, 3) uint8 views at batch 1 (`adapt.record_*_statistics`)."""
+    batches = (image_to_tensor(np.asarray(image)) for image in images)
+    return (record_ln_statistics(model, batches) if family(model.name) == "segformer"
+            else record_bn_statistics(model, batches))
+
+
 def _batch(views: ViewSet, indices: np.ndarray, augment_config: AugmentConfig,
            rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     samples = [augment(views.images[i], views.labels[i], augment_config, rng) for i in indices]
@@ -181,14 +200,23 @@ def train(config: TrainConfig, *, resume: bool = False, show_progress: bool = Tr
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    setup = CameraSetup()
-    train_views = build_views(config.view_kind, "train", config.train_scenes, dataset=config.dataset,
+    # Classes and cameras are the data set's: SDD's 23 classes at 600x400, FloodNet's 10 at 400x300, ...
+    train_data, val_data = open_dataset(config.dataset, "train"), open_dataset(config.dataset, "val")
+    if val_data.class_names != train_data.class_names:
+        raise ValueError(f"{config.dataset}: the val split has other classes than the train split")
+    train_scenes, val_scenes = min(config.train_scenes, len(train_data)), min(config.val_scenes, len(val_data))
+    if not train_scenes or not val_scenes:
+        raise ValueError(f"{config.dataset} has {len(train_data)} usable train and {len(val_data)} val scenes; "
+                         "training needs at least one of each")
+    setup = train_data.camera
+    train_views = build_views(config.view_kind, "train", train_scenes, dataset=config.dataset,
                               setup=setup, cache_dir=config.cache_dir, show_progress=show_progress)
-    val_views = build_views(config.view_kind, "val", config.val_scenes, dataset=config.dataset,
+    val_views = build_views(config.view_kind, "val", val_scenes, dataset=config.dataset,
                             setup=setup, cache_dir=config.cache_dir, show_progress=show_progress)
-    class_names = FLOODNET_CLASSES
+    class_names = tuple(train_data.class_names)
     num_classes = len(class_names)
     model = create(config.model_name, num_classes)
+    init = init_from_pretrained(model, config.init) if config.init else None
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     weights = class_weights(train_views.labels, num_classes)
     augment_config = AugmentConfig(crop_hw=config.crop_hw)
@@ -227,13 +255,17 @@ def train(config: TrainConfig, *, resume: bool = False, show_progress: bool = Tr
     confusion = evaluate_views(model, val_views, num_classes)
     per_class = {name: (None if math.isnan(iou) else round(100 * float(iou), 2))
                  for name, iou in zip(class_names, confusion.per_class())}
-    stats_images = (image_to_tensor(np.asarray(train_views.images[i])) for i in range(min(config.stats_views, len(train_views))))
-    norm_stats = (record_ln_statistics(model, stats_images) if family(config.model_name) == "segformer"
-                  else record_bn_statistics(model, stats_images))
+    norm_stats = source_statistics(model, train_views.images[: config.stats_views])
     summary = {
         "role": config.role,
         "model": config.model_name,
         "views": config.view_kind,
+        "dataset": config.dataset,
+        "camera": {"leader_hw": list(setup.leader_hw), "follower_hw": list(setup.follower_hw),
+                   "fused_hw": list(setup.fused_hw), "grid": list(setup.grid)},
+        "train_scenes": train_scenes,
+        "val_scenes": val_scenes,
+        "init": init,
         "config": dataclasses.asdict(config),
         "steps": state.step,
         "train_time_s": round(state.train_time_s, 1),

@@ -1,8 +1,8 @@
-"""Training and validation views: what each UAV's camera sees of the synthetic scenes.
+"""Training and validation views: what each UAV's camera sees of a data set's scenes.
 
-`leader` views are the whole scene at the leader's capture size (600x400); `follower` views are
-the cells of the selection grid at the follower's capture size (600x400 of one 2x2 cell, twice
-the leader's detail). Views are rendered once into a cache of .npy files (memory-mapped when
+`leader` views are the whole scene at the leader's capture size (600x400 in the SDD setting);
+`follower` views are the cells of the selection grid at the follower's capture size (600x400 of
+one 2x2 cell, twice the leader's detail). Views are rendered once into a cache of .npy files (memory-mapped when
 read), in parallel worker processes, so training never waits for the scene generator.
 """
 
@@ -41,9 +41,12 @@ class ViewSet:
 
 
 def _render_scene(job: tuple[str, str, str, int, CameraSetup]) -> tuple[np.ndarray, np.ndarray]:
-    """All views of one scene: (views, H, W, 3) images and (views, H, W) labels."""
     spec, split, kind, index, setup = job
-    scene = open_dataset(spec, split)[index]
+    return scene_views(open_dataset(spec, split)[index], kind, setup)
+
+
+def scene_views(scene, kind: str, setup: CameraSetup) -> tuple[np.ndarray, np.ndarray]:
+    """All views of one scene: (views, H, W, 3) images and (views, H, W) labels."""
     if kind == "leader":
         return leader_capture(scene, setup)[None], leader_labels(scene, setup)[None]
     cells = selection_cells(scene.labels.shape[:2], setup.grid)
