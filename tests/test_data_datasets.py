@@ -277,8 +277,9 @@ def test_sdd_original_release_takes_its_classes_from_the_table(tmp_path):
     from dataset_fixtures import original_rgb_labels, write_class_table, write_rgb
 
     folder = tmp_path / "training_set"
-    write_class_table(folder / "gt" / "semantic" / "class_dict.csv", names=("ground", "roof", "car"),
-                      conflicting=False)
+    table = folder / "gt" / "semantic" / "class_dict.csv"
+    write_class_table(table, names=("ground", "roof", "car"), conflicting=False)
+    table.write_text(table.read_text().replace("name, r, g, b", "class, r, g, b"))  # the release's own header
     labels = np.repeat(np.array([[0, 1, 2, 1]], np.uint8), 40, axis=0).repeat(10, axis=1)
     write_rgb(folder / "images" / "a.jpg", _image(0, labels.shape))
     write_rgb(folder / "gt" / "semantic" / "label_images" / "a.png", original_rgb_labels(labels, 3))

@@ -313,14 +313,15 @@ SDD_CONFLICTING = "conflicting"
 
 
 def read_class_table(path: Path) -> tuple[tuple[str, ...], ColorTable]:
-    """A `class_dict.csv`: an optional header row, then `name, r, g, b` per class in index order.
+    """A `class_dict.csv`: an optional header row (`name, r, g, b` or `class, r, g, b`), then
+    `name, r, g, b` per class in index order.
     A row named `conflicting` maps to IGNORE_INDEX. Raises DatasetError saying what is wrong."""
     try:
         rows = [[cell.strip() for cell in row] for row in csv.reader(path.read_text().splitlines())]
     except (OSError, UnicodeDecodeError, csv.Error) as error:
         raise DatasetError(f"cannot read the class table {path}: {error}") from None
     rows = [row for row in rows if any(row)]
-    if rows and [cell.lower() for cell in rows[0]] == ["name", "r", "g", "b"]:
+    if rows and [cell.lower() for cell in rows[0][1:]] == ["r", "g", "b"]:  # a header: name (or class), r, g, b
         rows = rows[1:]
     names: list[str] = []
     keys: list[int] = []
