@@ -121,6 +121,16 @@ def test_label_values_outside_the_classes_are_reported(tmp_path):
     assert "[40]" in _bad_paths(dataset)["a.png"]
 
 
+def test_kaggle_sdd_conflicting_label_23_is_ignored(tmp_path):
+    _write_jpg(tmp_path / "original_images" / "a.jpg", _image(0))
+    labels = _labels(0, 23)
+    labels[3, 3] = 23
+    _write_labels(tmp_path / "label_images_semantic" / "a.png", labels)
+    expected = labels.copy()
+    expected[3, 3] = IGNORE_INDEX
+    np.testing.assert_array_equal(open_dataset(f"sdd:{tmp_path}", "train")[0].labels, expected)
+
+
 def test_wrong_sdd_folder_says_what_was_expected_and_what_was_found(tmp_path):
     (tmp_path / "images").mkdir()
     (tmp_path / "readme.txt").write_text("x")

@@ -145,15 +145,16 @@ class FolderDataset(Dataset):
     """Image and label-map files on disk, checked at open time, decoded when asked for.
 
     Label maps hold class indices, or, with `colors`, RGB colours: `colors` is a `ColorTable`
-    that turns each colour into its class index (or IGNORE_INDEX).
+    that turns each colour into its class index (or IGNORE_INDEX). Index values in `ignored`
+    (a data set's label for "no agreed class") become IGNORE_INDEX.
     """
 
     def __init__(
         self, name: str, pairs: list[_Pair], class_names, camera: CameraSetup, geo: GeoReference, skipped,
-        colors: ColorTable | None = None,
+        colors: ColorTable | None = None, ignored: tuple[int, ...] = (),
     ):
         self.name, self.class_names, self.camera, self.geo = name, tuple(class_names), camera, geo
-        self.colors = colors
+        self.colors, self.ignored = colors, ignored
         self.skipped = list(skipped)
         self.pairs = []
         for pair in pairs:
@@ -169,7 +170,7 @@ class FolderDataset(Dataset):
     def _load(self, i: int) -> Scene:
         pair = self.pairs[i]
         try:
-            image, labels = _read_pair(pair, len(self.class_names), self.colors)
+            image, labels = _read_pair(pair, len(self.class_names), self.colors, self.ignored)
         except _Unreadable as error:
             if error.entry not in self.skipped:
                 self.skipped.append(error.entry)
@@ -227,7 +228,8 @@ def _pair_problem(pair: _Pair, colors: ColorTable | None = None) -> tuple[Path, 
     return None
 
 
-def _read_pair(pair: _Pair, num_classes: int, colors: ColorTable | None = None) -> tuple[np.ndarray, np.ndarray]:
+def _read_pair(pair: _Pair, num_classes: int, colors: ColorTable | None = None,
+               ignored: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
     bgr = cv2.imread(str(pair.image), cv2.IMREAD_COLOR)
     if bgr is None:
         raise _Unreadable(pair.image, "cannot decode image")
@@ -241,6 +243,8 @@ def _read_pair(pair: _Pair, num_classes: int, colors: ColorTable | None = None) 
             pair.labels,
             f"label map is {labels.shape[1]}x{labels.shape[0]} but its image is {bgr.shape[1]}x{bgr.shape[0]}",
         )
+    if ignored:
+        labels = np.where(np.isin(labels, ignored), IGNORE_INDEX, labels)
     bad = (labels >= num_classes) & (labels != IGNORE_INDEX)
     if bad.any():
         values = np.unique(labels[bad])[:5].tolist()
@@ -308,8 +312,9 @@ SDD_ORIGINAL_LABELS = Path("training_set/gt/semantic/label_images")
 SDD_CLASS_TABLE_PLACES = (Path("training_set/gt/semantic"), Path("training_set"), Path("."))
 SDD_CLASS_TABLE_GLOB = "class_dict*.csv"
 #: The class table's row for pixels the annotators did not agree on: not a class of the 23
-#: (`SDD_CLASSES`), so its pixels are ignored.
+#: (`SDD_CLASSES`), so its pixels are ignored. Kaggle's index files give it the value 23.
 SDD_CONFLICTING = "conflicting"
+SDD_CONFLICTING_INDEX = len(SDD_CLASSES)
 
 
 def read_class_table(path: Path) -> tuple[tuple[str, ...], ColorTable]:
@@ -369,7 +374,8 @@ def _sdd_kaggle(path: Path, split: str) -> FolderDataset | None:
         )
     images = images[_holdout_slices(len(images))[split]]
     pairs, skipped = _pairs(images, lambda image: root / "label_images_semantic" / f"{image.stem}.png")
-    return FolderDataset(f"sdd:{path}", pairs, SDD_CLASSES, CameraSetup(), SDD_NOMINAL_GEO, skipped)
+    return FolderDataset(f"sdd:{path}", pairs, SDD_CLASSES, CameraSetup(), SDD_NOMINAL_GEO, skipped,
+                         ignored=(SDD_CONFLICTING_INDEX,))
 
 
 def _sdd_original(path: Path, split: str) -> FolderDataset | None:
