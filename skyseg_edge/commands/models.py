@@ -5,6 +5,17 @@ and channels, LayerNorm layers, GFLOPs (2 per multiply-add, the published comput
 logits shape, SegFormer's stage token grids, and the median latency of several batch-1 forward
 passes with the given number of compute threads. `--json PATH` writes a JSON list of objects
 instead (`--json -`: on standard output, in place of the table).
+
+`skyseg-edge models import HF_DIR --output FILE` turns a transformers SegFormer checkpoint folder
+(save_pretrained layout: config.json and model.safetensors) into a project checkpoint that
+`--leader-weights` (or, for a follower SegFormer, `--follower-weights`) flies: the weights as
+they are, the class names of the config's id2label, and the LayerNorm source statistics that
+adaptation starts from, taken over the first --stats-views views of a stated data set split
+(--dataset, --split, --views leader|follower: the camera of the role that flies it).
+
+Examples:
+  skyseg-edge models --runs 7
+  skyseg-edge models import ~/models/segformer-b1-sdd --output sdd-leader.pt --dataset sdd:~/data/sdd
 """
 
 from __future__ import annotations
@@ -12,8 +23,10 @@ from __future__ import annotations
 import argparse
 
 from skyseg_edge.arguments import (
+    DATASET_HELP,
     STDOUT,
     THREADS_HELP,
+    UsageError,
     add_json_argument,
     positive_int,
     size_type,
@@ -26,6 +39,14 @@ DEFAULT_SIZE = "600x400"
 DEFAULT_CLASSES = 23
 DEFAULT_THREADS = 2
 DEFAULT_RUNS = 5
+#: `models import --stats-views` default: training's (`training.imports.DEFAULT_STATS_VIEWS`;
+#: kept here so --help stays torch-free).
+DEFAULT_STATS_VIEWS = 64
+IMPORT_DESCRIPTION = (
+    "Turn a transformers SegformerForSemanticSegmentation folder (save_pretrained layout) into a project "
+    "checkpoint: its weights, the class names of its id2label, and the LayerNorm source statistics over the "
+    "first --stats-views views of --dataset's --split, seen by the --views camera. Nothing is downloaded."
+)
 #: Smallest side the models accept (`models.base.MIN_INPUT_SIDE`; kept here so --help stays torch-free).
 MIN_SIDE = 32
 
@@ -44,6 +65,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=positive_int, default=DEFAULT_RUNS,
                         help=f"timed forward passes per model, after one warm-up (default {DEFAULT_RUNS})")
     add_json_argument(parser, "the rows (a list of objects) instead of printing the table", bare=True)
+    actions = parser.add_subparsers(dest="action", metavar="ACTION")
+    imports = actions.add_parser("import", help="make a transformers SegFormer checkpoint folder a project checkpoint",
+                                 description=IMPORT_DESCRIPTION)
+    imports.add_argument("hf_dir", metavar="HF_DIR", help="folder written by save_pretrained (config.json, "
+                         "model.safetensors or pytorch_model.bin)")
+    imports.add_argument("--output", metavar="FILE", required=True, help="the project checkpoint to write")
+    imports.add_argument("--dataset", default="synthetic",
+                         help=f"data set of the images the source statistics are taken over: {DATASET_HELP} "
+                              "(default: %(default)s)")
+    imports.add_argument("--split", default="train", choices=("train", "val", "test"),
+                         help="its split (default: %(default)s)")
+    imports.add_argument("--views", default="leader", choices=("leader", "follower"),
+                         help="whose camera sees them: the role that will fly the checkpoint (default: %(default)s)")
+    imports.add_argument("--stats-views", type=positive_int, default=DEFAULT_STATS_VIEWS,
+                         help="views the statistics are averaged over, the split's first (default: %(default)s, "
+                              "as training)")
+    imports.add_argument("--threads", type=positive_int, default=DEFAULT_THREADS,
+                         help=f"{THREADS_HELP} (default {DEFAULT_THREADS})")
 
 
 def format_table(rows: list[dict], size_hw: tuple[int, int], threads: int) -> str:
@@ -69,7 +108,43 @@ def format_table(rows: list[dict], size_hw: tuple[int, int], threads: int) -> st
     return "\n".join([title, render(header), *(render(line) for line in lines)])
 
 
+def run_import(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from skyseg_edge.data import DatasetError, open_dataset
+    from skyseg_edge.emulation import set_compute_threads
+    from skyseg_edge.models.pretrained import PretrainedError
+    from skyseg_edge.training.imports import import_hf_segformer
+
+    hf_dir, output = Path(args.hf_dir).expanduser(), Path(args.output).expanduser()
+    if not hf_dir.is_dir():
+        raise UsageError("HF_DIR", f"{hf_dir} is not a folder")
+    if output.is_dir():
+        raise UsageError("--output", f"{output} is a folder; name the checkpoint file")
+    try:
+        open_dataset(args.dataset, args.split)
+    except DatasetError as error:
+        raise UsageError("--dataset", str(error)) from None
+    set_compute_threads(args.threads)
+    command = "skyseg-edge " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    try:
+        record = import_hf_segformer(hf_dir, output, dataset=args.dataset, split=args.split, views=args.views,
+                                     count=args.stats_views, command=command)
+    except PretrainedError as error:
+        raise UsageError("HF_DIR", str(error)) from None
+    except (DatasetError, ValueError) as error:
+        raise UsageError("--dataset", str(error)) from None
+    stats = record["norm_stats_from"]
+    print(f"wrote {output}: {record['model']}, source statistics over {stats['images']} {stats['views']} views "
+          f"of the {stats['split']} split of {stats['dataset']}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.action == "import":
+        return run_import(args)
     from skyseg_edge.emulation import set_compute_threads
     from skyseg_edge.models import MODEL_NAMES, describe
 
