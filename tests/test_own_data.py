@@ -1,6 +1,7 @@
 """Bring your own data: `train --dataset` on tiny SDD (both layouts) and FloodNet folders writes
-checkpoints with the data set's classes and camera, a swarm flies them over `--dataset sdd:PATH`,
-and a checkpoint of other classes is one clear error at every node's start-up."""
+checkpoints with the data set's classes and camera (two of them starting from `--init` files),
+a swarm flies them over `--dataset sdd:PATH`, and a checkpoint of other classes is one clear
+error at every node's start-up."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from dataset_fixtures import write_floodnet, write_sdd_kaggle, write_sdd_original
 from skyseg_edge.data import FLOODNET_CLASSES, SDD_CLASSES
@@ -23,12 +25,25 @@ def skyseg_edge(*args: str, timeout: float = 600) -> subprocess.CompletedProcess
                           timeout=timeout)
 
 
-def train(tmp, role: str, spec: str, name: str) -> subprocess.CompletedProcess:
+def train(tmp, role: str, spec: str, name: str, *init: str) -> subprocess.CompletedProcess:
     """A few steps on one scene: enough to exercise every part of training."""
     return skyseg_edge("train", role, "--dataset", spec, "--steps", "2", "--batch-size", "2", "--crop", "64x64",
                        "--train-scenes", "1", "--val-scenes", "1", "--val-every", "2", "--checkpoint-every", "2",
                        "--threads", "1", "--cache-dir", str(tmp / "views"), "--work-dir", str(tmp / "work" / name),
-                       "--output", str(tmp / f"{name}.pt"), "--quiet")
+                       "--output", str(tmp / f"{name}.pt"), "--quiet", *init)
+
+
+def pretrained_files(tmp) -> dict[str, str]:
+    """What --init takes, with random weights: a MiT-b1 encoder folder as transformers writes it
+    (SegformerForImageClassification, save_pretrained) and a torchvision mobilenet_v2 state dict."""
+    transformers = pytest.importorskip("transformers")
+    from test_models_pretrained import hf_config, torchvision_mobilenet_v2_state_dict
+
+    torch.manual_seed(0)
+    transformers.SegformerForImageClassification(hf_config("segformer-b1", num_labels=1000)).save_pretrained(
+        tmp / "mit-b1")
+    torch.save(torchvision_mobilenet_v2_state_dict(), tmp / "mobilenet_v2.pth")
+    return {"leader": str(tmp / "mit-b1"), "follower": str(tmp / "mobilenet_v2.pth")}
 
 
 @pytest.fixture(scope="module")
@@ -38,18 +53,21 @@ def trained(tmp_path_factory):
     specs = {"kaggle": f"sdd:{write_sdd_kaggle(tmp / 'kaggle', count=4)}",
              "original": f"sdd:{write_sdd_original(tmp / 'original', count=4)}",
              "floodnet": f"floodnet:{write_floodnet(tmp / 'floodnet')}"}
-    runs = {"kaggle-leader": train(tmp, "leader", specs["kaggle"], "kaggle-leader"),
+    init = pretrained_files(tmp)
+    runs = {"kaggle-leader": train(tmp, "leader", specs["kaggle"], "kaggle-leader", "--init", init["leader"]),
             "original-follower": train(tmp, "follower", specs["original"], "original-follower"),
-            "floodnet-follower": train(tmp, "follower", specs["floodnet"], "floodnet-follower")}
+            "floodnet-follower": train(tmp, "follower", specs["floodnet"], "floodnet-follower",
+                                       "--init", init["follower"])}
     return tmp, specs, runs
 
 
-@pytest.mark.parametrize(("name", "model", "classes", "leader_hw"), [
-    ("kaggle-leader", "segformer-b1", SDD_CLASSES, [400, 600]),
-    ("original-follower", "deeplabv3plus-mobilenetv2", SDD_CLASSES, [400, 600]),
-    ("floodnet-follower", "deeplabv3plus-mobilenetv2", FLOODNET_CLASSES, [300, 400]),
+@pytest.mark.parametrize(("name", "model", "classes", "leader_hw", "init"), [
+    ("kaggle-leader", "segformer-b1", SDD_CLASSES, [400, 600], "transformers segformer encoder"),
+    ("original-follower", "deeplabv3plus-mobilenetv2", SDD_CLASSES, [400, 600], None),
+    ("floodnet-follower", "deeplabv3plus-mobilenetv2", FLOODNET_CLASSES, [300, 400],
+     "torchvision mobilenet_v2 backbone"),
 ])
-def test_train_on_a_data_set_folder_takes_its_classes_and_camera(trained, name, model, classes, leader_hw):
+def test_train_on_a_data_set_folder_takes_its_classes_and_camera(trained, name, model, classes, leader_hw, init):
     tmp, specs, runs = trained
     assert runs[name].returncode == 0, runs[name].stderr
     assert f"wrote {tmp / name}.pt" in runs[name].stdout
@@ -59,6 +77,7 @@ def test_train_on_a_data_set_folder_takes_its_classes_and_camera(trained, name, 
     assert checkpoint.training["camera"]["leader_hw"] == leader_hw
     assert checkpoint.training["steps"] == 2 and set(checkpoint.training["val_iou_per_class"]) == set(classes)
     assert checkpoint.norm_stats
+    assert (checkpoint.training["init"] or {}).get("kind") == init
 
 
 def test_a_swarm_flies_checkpoints_trained_on_sdd(trained):
