@@ -133,3 +133,15 @@ def test_train_on_another_data_set_needs_an_output_file(trained):
     completed = skyseg_edge("train", "follower", "--dataset", specs["floodnet"], timeout=120)
     assert completed.returncode == 2
     assert "argument --output: name the checkpoint file" in one_error_line(completed.stderr)
+
+
+def test_init_that_does_not_fit_the_role_is_one_clear_error_before_any_view_is_rendered(tmp_path):
+    spec = f"floodnet:{write_floodnet(tmp_path / 'floodnet')}"
+    (tmp_path / "mit-b1").mkdir()
+    completed = skyseg_edge("train", "follower", "--dataset", spec, "--init", str(tmp_path / "mit-b1"),
+                            "--output", str(tmp_path / "a.pt"), "--cache-dir", str(tmp_path / "views"),
+                            "--work-dir", str(tmp_path / "work"), timeout=120)
+    assert completed.returncode == 2
+    line = one_error_line(completed.stderr)
+    assert "argument --init: deeplabv3plus-mobilenetv2 starts from torchvision's mobilenet_v2 weights file" in line
+    assert not (tmp_path / "views").exists() and not (tmp_path / "a.pt").exists()

@@ -208,15 +208,16 @@ def train(config: TrainConfig, *, resume: bool = False, show_progress: bool = Tr
     if not train_scenes or not val_scenes:
         raise ValueError(f"{config.dataset} has {len(train_data)} usable train and {len(val_data)} val scenes; "
                          "training needs at least one of each")
+    class_names = tuple(train_data.class_names)
+    num_classes = len(class_names)
+    model = create(config.model_name, num_classes)
+    # Before the views are rendered: pretrained weights that do not fit fail at once.
+    init = init_from_pretrained(model, config.init) if config.init else None
     setup = train_data.camera
     train_views = build_views(config.view_kind, "train", train_scenes, dataset=config.dataset,
                               setup=setup, cache_dir=config.cache_dir, show_progress=show_progress)
     val_views = build_views(config.view_kind, "val", val_scenes, dataset=config.dataset,
                             setup=setup, cache_dir=config.cache_dir, show_progress=show_progress)
-    class_names = tuple(train_data.class_names)
-    num_classes = len(class_names)
-    model = create(config.model_name, num_classes)
-    init = init_from_pretrained(model, config.init) if config.init else None
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     weights = class_weights(train_views.labels, num_classes)
     augment_config = AugmentConfig(crop_hw=config.crop_hw)
