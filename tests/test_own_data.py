@@ -145,3 +145,24 @@ def test_init_that_does_not_fit_the_role_is_one_clear_error_before_any_view_is_r
     line = one_error_line(completed.stderr)
     assert "argument --init: deeplabv3plus-mobilenetv2 starts from torchvision's mobilenet_v2 weights file" in line
     assert not (tmp_path / "views").exists() and not (tmp_path / "a.pt").exists()
+
+
+def test_the_class_check_warns_on_other_names_and_leaves_unreadable_files_to_the_model_load(tmp_path, caplog):
+    from skyseg_edge.arguments import UsageError
+    from skyseg_edge.data import open_dataset
+    from skyseg_edge.models import create, save_checkpoint
+    from skyseg_edge.nodes.options import check_checkpoint_classes
+
+    spec = f"floodnet:{write_floodnet(tmp_path / 'floodnet')}"
+    dataset = open_dataset(spec, "train")
+    renamed = tmp_path / "renamed.pt"
+    save_checkpoint(renamed, create("segformer-b0", 10), class_names=[f"class-{i}" for i in range(10)])
+    with caplog.at_level("WARNING"):
+        check_checkpoint_classes("--leader-weights", str(renamed), "leader", dataset, spec)
+    assert "names its 10 classes class-0, class-1" in caplog.text and "background, building-flooded" in caplog.text
+    other = tmp_path / "other.pt"
+    save_checkpoint(other, create("segformer-b0", 3), class_names=["a", "b", "c"])
+    with pytest.raises(UsageError, match=f"{other} segments 3 classes but {spec} has 10"):
+        check_checkpoint_classes("--leader-weights", str(other), "leader", dataset, spec)
+    (tmp_path / "corrupt.pt").write_bytes(b"not a checkpoint")
+    check_checkpoint_classes("--leader-weights", str(tmp_path / "corrupt.pt"), "leader", dataset, spec)
