@@ -80,10 +80,13 @@ def test_train_on_a_data_set_folder_takes_its_classes_and_camera(trained, name, 
     assert (checkpoint.training["init"] or {}).get("kind") == init
 
 
-def test_a_swarm_flies_checkpoints_trained_on_sdd(trained):
+@pytest.mark.parametrize("layout", ["original", "kaggle"])
+def test_a_swarm_flies_checkpoints_trained_on_sdd(trained, layout):
+    """The leader trained on Kaggle's layout, the follower on the original release's: both fly
+    over either layout (the same 23 classes)."""
     tmp, specs, runs = trained
-    out = tmp / "mission"
-    completed = skyseg_edge("swarm", "--dataset", specs["original"], "--split", "train", "--frames", "1",
+    out = tmp / f"mission-{layout}"
+    completed = skyseg_edge("swarm", "--dataset", specs[layout], "--split", "train", "--frames", "1",
                             "--followers", "1", "--out", str(out), "--quiet", "--no-pictures",
                             "--leader-weights", str(tmp / "kaggle-leader.pt"),
                             "--follower-weights", str(tmp / "original-follower.pt"), timeout=400)
