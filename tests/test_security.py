@@ -19,6 +19,7 @@ from skyseg_edge.certs import identity_files, issue_swarm
 from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
 
 OUTSIDER = str(Path(__file__).with_name("tls_outsider.py"))
+INTRUDER = str(Path(__file__).with_name("acl_intruder.py"))
 
 
 def common_name(path: Path) -> str:
@@ -81,3 +82,45 @@ def test_a_secure_swarm_admits_no_outsider_and_tells_it_nothing(tmp_path):
         assert report["sent"]["by_type"]["bnstats"]["data_bytes"] == 3 * 71_488
     for log in ("plain.log", "other-ca.log"):
         assert "received 0" in (tmp_path / log).read_text(), f"the outsider of {log} heard the swarm"
+
+
+@pytest.mark.slow
+def test_a_members_certificate_grants_only_its_own_keys(tmp_path):
+    """Follower 2's certificate in a compromised process (its own session enforces nothing):
+    its puts on result/3, result/1, patch/* and other followers' BN-stat keys and its tokens
+    for the leader, follower 3 and follower 4 never reach a node, and it hears no patch
+    request, result or BN statistics, while the swarm flies with the paper's bytes."""
+    (tmp_path / "weights").mkdir()
+    leader_weights, follower_weights = random_weights(tmp_path / "weights")
+    issue_swarm(tmp_path / "swarm", swarm="skyseg", followers=3)
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
+    common = ["--followers", "3", "--secure", str(tmp_path / "swarm"), "--leader-weights", str(leader_weights),
+              "--follower-weights", str(follower_weights)]
+    out = tmp_path / "mission"
+    followers = [start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen",
+                              loopback_endpoint(0, "tls"), "--report", str(out / f"follower-{i}.json"), *common),
+                       tmp_path / f"follower-{i}.log") for i in (1, 2, 3)]
+    intruder = start([sys.executable, INTRUDER, "skyseg", endpoint, str(tmp_path / "swarm"), "follower-2"],
+                     tmp_path / "intruder.log")
+    leader = start(skyseg("leader", "--frames", "3", "--out", str(out), "--quiet", "--no-pictures",
+                          "--listen", endpoint, *common), tmp_path / "leader.log")
+    processes = [*followers, intruder, leader]
+    try:
+        wait_for(lambda: "ready" in (tmp_path / "intruder.log").read_text(), 60, "the intruder")
+        assert leader.wait(timeout=300) == 0, (tmp_path / "leader.log").read_text()[-3000:]
+        for process in (*followers, intruder):
+            process.send_signal(signal.SIGTERM)
+            process.wait(timeout=20)
+    finally:
+        stop_all(processes)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_complete"] == 3 and summary["config"]["secure"] is True
+    assert summary["bytes_per_follower_per_frame"]["result"] == 1_440_000
+    assert summary["malformed"] == {} and summary["rejected"] == {}, "a forged result or token reached the leader"
+    for i in (1, 2, 3):
+        report = json.loads((out / f"follower-{i}.json").read_text())
+        assert report["malformed"] == {} and report["frames"] == 3, f"follower {i} took a forged message"
+        assert report["sent"]["by_type"]["bnstats"]["data_bytes"] == 3 * 2 * 71_488
+    said = (tmp_path / "intruder.log").read_text()
+    assert "received 0 []" in said, f"the intruder heard what its certificate may not read: {said}"
+    assert "skyseg/alive/follower/1" in said, f"the intruder was not in the swarm at all: {said}"

@@ -3,7 +3,8 @@
 One file per concern: `config` (ZenohSettings, environment, loopback ports), `keys` (key
 expressions), `counters` (ByteCounters), `inbox` (queue items and the per-kind, per-sender `Inbox`), `liveliness` (alive nodes),
 `session` (Transport), `options` (the nodes' Zenoh options and the roles' default topology),
-`router` (a router session), `shutdown` (SIGINT/SIGTERM). docs/wire-format.md describes the whole.
+`router` (a router session), `shutdown` (SIGINT/SIGTERM), `access` (the access table, role ->
+keys, and the Zenoh `access_control` of a secure swarm). docs/wire-format.md describes the whole.
 """
 
 from skyseg_edge.transport.config import (

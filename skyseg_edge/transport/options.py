@@ -5,8 +5,9 @@ listen on a free loopback port and connect to the leader; gossip scouting tells 
 each other, so BN statistics go follower to follower directly. Deployments override endpoints
 with `--listen` / `--connect`, a JSON5 file (`--zenoh-config`) or the SKYSEG_ZENOH_* variables
 (precedence: role defaults < config file < environment < command line). `--secure DIR` gives
-the node its identity from DIR (`certs.identity_files`: its node name picks its key) and makes
-every default endpoint `tls/`.
+the node its identity from DIR (`certs.identity_files`: its node name picks its key), makes
+every default endpoint `tls/`, and applies the swarm's access list (`access.access_control` for
+`--swarm` and `--followers`: who may put, subscribe and declare what on which key).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import dataclasses
 
 from skyseg_edge.transport.config import ZenohSettings, free_loopback_ports, loopback_endpoint, parse_endpoints
 from skyseg_edge.certs import identity_files
+from skyseg_edge.transport.access import access_control
 from skyseg_edge.transport.keys import FOLLOWER, LEADER, LEADER_ID, node_name
 
 #: Zenoh's conventional port, on loopback only.
@@ -37,7 +39,8 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--zenoh-mode", choices=["peer", "client", "router"], help="Zenoh mode (default peer)")
     group.add_argument("--secure", metavar="DIR",
                        help="mutual TLS with this node's identity from DIR (`skyseg-edge certs`): every "
-                            "endpoint tls/, only nodes of the swarm's CA admitted (default: plain TCP)")
+                            "endpoint tls/, only nodes of the swarm's CA admitted, each held to its role's "
+                            "keys by the access list (default: plain TCP, no access control)")
 
 
 def zenoh_settings(args: argparse.Namespace, role: str) -> ZenohSettings:
@@ -50,7 +53,8 @@ def zenoh_settings(args: argparse.Namespace, role: str) -> ZenohSettings:
     protocol = "tcp"
     if getattr(args, "secure", None):
         node = node_name(role, getattr(args, "id", LEADER_ID) if role == FOLLOWER else LEADER_ID)
-        settings = dataclasses.replace(settings, tls=identity_files(args.secure, node))
+        settings = dataclasses.replace(settings, tls=identity_files(args.secure, node),
+                                       access_control=access_control(args.swarm, args.followers))
         protocol = "tls"
     if settings.config_file is not None:
         return settings

@@ -1,0 +1,83 @@
+"""The access table and the Zenoh `access_control` section generated from it (no processes;
+tests/test_security.py flies a swarm under it)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from skyseg_edge.certs import identity_files
+from skyseg_edge.transport import ZenohSettings
+from skyseg_edge.transport.access import ACCESS_TABLE, PUT, SUBSCRIBE, TOKEN, Grant, access_control, node_keys
+from skyseg_edge.transport.keys import FOLLOWER, LEADER
+
+
+def allowed(section: dict, subject: str, flow: str, message: str) -> list[str]:
+    """The key expressions on which `subject`'s policy allows `message` in `flow`."""
+    rules = {rule["id"]: rule for rule in section["rules"]}
+    policy = next(p for p in section["policies"] if p["subjects"] == [subject])
+    found = []
+    for rule_id in policy["rules"]:
+        rule = rules[rule_id]
+        if flow in rule["flows"] and message in rule["messages"]:
+            found += rule["key_exprs"]
+    return sorted(found)
+
+
+def test_follower_n_may_put_only_its_result_and_its_bn_statistics_and_declare_only_its_token():
+    section = access_control("skyseg", 3)
+    assert allowed(section, "follower-2", "ingress", "put") == ["skyseg/bnstats/*/2", "skyseg/result/2"]
+    assert allowed(section, "follower-2", "ingress", "liveliness_token") == ["skyseg/alive/follower/2"]
+    assert allowed(section, "follower-2", "ingress", "declare_subscriber") == ["skyseg/bnstats/2/*", "skyseg/patch/2"]
+    assert allowed(section, "follower-2", "egress", "put") == ["skyseg/bnstats/2/*", "skyseg/patch/2"]
+    assert allowed(section, "follower-2", "ingress", "delete") == []
+
+
+def test_only_the_leader_puts_patch_requests_and_it_alone_reads_results():
+    section = access_control("skyseg", 3)
+    assert allowed(section, "leader", "ingress", "put") == ["skyseg/patch/*"]
+    assert allowed(section, "leader", "egress", "put") == ["skyseg/result/*"]
+    for i in (1, 2, 3):
+        assert not any("patch" in key for key in allowed(section, f"follower-{i}", "ingress", "put"))
+
+
+def test_the_section_denies_by_default_and_names_each_member_by_its_certificate():
+    section = access_control("skyseg", 2)
+    assert section["enabled"] is True and section["default_permission"] == "deny"
+    assert [s["cert_common_names"] for s in section["subjects"]] == [["leader"], ["follower-1"], ["follower-2"],
+                                                                     ["router"]]
+
+
+def test_a_router_may_relay_what_any_row_grants_and_nothing_else():
+    section = access_control("skyseg", 2)
+    assert allowed(section, "router", "ingress", "put") == sorted(
+        ["skyseg/patch/*", "skyseg/result/1", "skyseg/bnstats/*/1", "skyseg/result/2", "skyseg/bnstats/*/2"])
+    assert allowed(section, "router", "ingress", "delete") == []
+
+
+def test_a_new_message_kind_is_one_more_row():
+    table = (*ACCESS_TABLE, Grant("report", FOLLOWER, PUT, ("{swarm}/report/{id}",)),
+             Grant("report", LEADER, SUBSCRIBE, ("{swarm}/report/*",)))
+    section = access_control("skyseg", 2, table)
+    assert "skyseg/report/2" in allowed(section, "follower-2", "ingress", "put")
+    assert "skyseg/report/*" in allowed(section, "leader", "ingress", "declare_subscriber")
+    assert node_keys("skyseg", FOLLOWER, 1, TOKEN) == ["skyseg/alive/follower/1"]
+
+
+def test_a_bad_row_or_swarm_is_refused():
+    with pytest.raises(ValueError, match="unknown action"):
+        access_control("skyseg", 2, (Grant("x", LEADER, "publish", ("{swarm}/x",)),))
+    with pytest.raises(ValueError, match="unknown role"):
+        access_control("skyseg", 2, (Grant("x", "replayer", PUT, ("{swarm}/x",)),))
+    with pytest.raises(ValueError, match="must not contain"):
+        access_control("sky/seg", 2)
+
+
+def test_zenoh_takes_the_section_with_tls_and_it_needs_tls(tmp_path):
+    section = access_control("skyseg", 1)
+    config = ZenohSettings(tls=identity_files(tmp_path, "leader"), access_control=section).to_zenoh_config()
+    assert json.loads(config.get_json("access_control/default_permission")) == "deny"
+    assert len(json.loads(config.get_json("access_control/rules"))) == len(section["rules"])
+    with pytest.raises(ValueError, match="needs mutual TLS"):
+        ZenohSettings(access_control=section)
