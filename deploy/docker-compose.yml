@@ -15,6 +15,16 @@
 #
 # Every mission option (--dataset, --corruption, --grid, ...) must be the same in the leader's
 # and the followers' commands.
+#
+# Mutual TLS on every link, each node held to its role's keys (docs/security.md). Issue the
+# swarm's identities into deploy/certs first, every node's certificate naming its address:
+#
+#   skyseg-edge certs --followers 3 --out deploy/certs --host router=10.77.0.10 \
+#       --host leader=10.77.0.11 --host follower-1=10.77.0.21 --host follower-2=10.77.0.22 \
+#       --host follower-3=10.77.0.23
+#
+# They are mounted read-only at /etc/skyseg/certs; SKYSEG_ZENOH_SECURE tells each node (and the
+# router stand-in; zenohd reads deploy/zenoh/router.json5) where its identity is.
 
 name: skyseg
 
@@ -27,6 +37,7 @@ x-uav: &uav
     - router
   volumes:
     - ./zenoh:/etc/skyseg/zenoh:ro
+    - ./certs:/etc/skyseg/certs:ro
     - results:/results
 
 services:
@@ -35,8 +46,11 @@ services:
     image: eclipse/zenoh:1.10.2
     init: true
     command: ["--config", "/etc/skyseg/zenoh/router.json5"]
+    environment:
+      SKYSEG_ZENOH_SECURE: /etc/skyseg/certs
     volumes:
       - ./zenoh:/etc/skyseg/zenoh:ro
+      - ./certs:/etc/skyseg/certs:ro
     networks:
       swarm:
         ipv4_address: 10.77.0.10
@@ -46,7 +60,8 @@ services:
     command: ["leader", "--followers", "3", "--frames", "20", "--out", "/results/mission", "--quiet"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
-      SKYSEG_ZENOH_LISTEN: tcp/10.77.0.11:7447
+      SKYSEG_ZENOH_LISTEN: tls/10.77.0.11:7447
+      SKYSEG_ZENOH_SECURE: /etc/skyseg/certs
     networks:
       swarm:
         ipv4_address: 10.77.0.11
@@ -56,7 +71,8 @@ services:
     command: ["follower", "--id", "1", "--report", "/results/mission/follower-1.json"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
-      SKYSEG_ZENOH_LISTEN: tcp/10.77.0.21:7447
+      SKYSEG_ZENOH_LISTEN: tls/10.77.0.21:7447
+      SKYSEG_ZENOH_SECURE: /etc/skyseg/certs
     networks:
       swarm:
         ipv4_address: 10.77.0.21
@@ -66,7 +82,8 @@ services:
     command: ["follower", "--id", "2", "--report", "/results/mission/follower-2.json"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
-      SKYSEG_ZENOH_LISTEN: tcp/10.77.0.22:7447
+      SKYSEG_ZENOH_LISTEN: tls/10.77.0.22:7447
+      SKYSEG_ZENOH_SECURE: /etc/skyseg/certs
     networks:
       swarm:
         ipv4_address: 10.77.0.22
@@ -76,7 +93,8 @@ services:
     command: ["follower", "--id", "3", "--report", "/results/mission/follower-3.json"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
-      SKYSEG_ZENOH_LISTEN: tcp/10.77.0.23:7447
+      SKYSEG_ZENOH_LISTEN: tls/10.77.0.23:7447
+      SKYSEG_ZENOH_SECURE: /etc/skyseg/certs
     networks:
       swarm:
         ipv4_address: 10.77.0.23

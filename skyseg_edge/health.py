@@ -28,10 +28,11 @@ def listen_endpoints() -> list[str]:
 
 
 def tcp_address(endpoint: str) -> tuple[str, int] | None:
-    """(host, port) of a `tcp/HOST:PORT` endpoint with a fixed port, else None."""
+    """(host, port) of a `tcp/HOST:PORT` or `tls/HOST:PORT` endpoint (TLS runs over TCP) with a
+    fixed port, else None."""
     protocol, _, address = endpoint.partition("/")
     host, _, port = address.split("#", 1)[0].split("?", 1)[0].rpartition(":")
-    if protocol != "tcp" or not host or not port.isdigit() or int(port) == 0:
+    if protocol not in ("tcp", "tls") or not host or not port.isdigit() or int(port) == 0:
         return None
     return host.strip("[]"), int(port)
 

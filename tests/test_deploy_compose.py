@@ -21,10 +21,16 @@ from skyseg_edge.netns.compose import ComposeError, host_value, read_compose, sp
 from skyseg_edge.netns.network import LinkCounters
 from skyseg_edge.transport.options import zenoh_settings
 from skyseg_edge.transport import ZenohSettings
+from skyseg_edge.transport.access import access_control
+from skyseg_edge.transport.config import ENV_SECURE
+from skyseg_edge.certs import identity_files
+from skyseg_edge.commands.router import router_settings
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPOSE = ROOT / "deploy" / "docker-compose.yml"
 ZENOH_PORT = 7447
+#: Where every service finds the swarm's identities.
+CERTS_TARGET = "/etc/skyseg/certs"
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +81,7 @@ def test_runner_checks_every_command_with_the_cli(compose, tmp_path):
 
 def test_every_uav_listens_on_its_own_address_and_connects_to_the_router(compose, monkeypatch):
     router_service = compose.service("router")
-    router_endpoint = f"tcp/{router_service.address}:{ZENOH_PORT}"
+    router_endpoint = f"tls/{router_service.address}:{ZENOH_PORT}"
     router_config = host_value(build_parser().parse_args(["router", *router_service.command]).config,
                                router_service, Path("/unused"))
     router_zenoh = json.loads(str(ZenohSettings(config_file=router_config, allow_multicast=True).to_zenoh_config()))
@@ -88,16 +94,48 @@ def test_every_uav_listens_on_its_own_address_and_connects_to_the_router(compose
         for key in [key for key in os.environ if key.startswith("SKYSEG_")]:
             monkeypatch.delenv(key)
         for key, value in service.environment.items():
-            monkeypatch.setenv(key, host_value(value, service, Path("/unused")))
+            monkeypatch.setenv(key, host_value(value, service, Path("/unused")).replace(
+                str(ROOT / "deploy" / "certs"), "/unused-certs"))
         args = parser.parse_args(list(service.command))
         # allow_multicast: read the file's own multicast setting instead of the forced one
         settings = dataclasses.replace(zenoh_settings(args, args.command), allow_multicast=True)
         config = json.loads(str(settings.to_zenoh_config()))
         assert config["mode"] == "peer", service.name
-        assert config["listen"]["endpoints"] == [f"tcp/{service.address}:{ZENOH_PORT}"], service.name
+        assert config["listen"]["endpoints"] == [f"tls/{service.address}:{ZENOH_PORT}"], service.name
         assert config["connect"]["endpoints"] == [router_endpoint], service.name
         assert config["scouting"]["multicast"]["enabled"] is False, service.name
         assert config["scouting"]["gossip"]["enabled"] is True, service.name
+        tls = config["transport"]["link"]["tls"]
+        assert tls["enable_mtls"] is True and tls["verify_name_on_connect"] is True, service.name
+        assert tls["listen_certificate"] == f"/unused-certs/{service.name}.pem", service.name
+        assert config["access_control"]["default_permission"] == "deny", service.name
+
+
+def test_compose_flies_mutual_tls_with_the_access_list_of_the_table(compose):
+    """The certificates are mounted into every service; the router's file carries the TLS files
+    of that mount and exactly the access list the table generates for the compose swarm."""
+    for service in compose.services:
+        certs = [mount for mount in service.mounts if mount.target == CERTS_TARGET]
+        assert certs and not certs[0].named_volume and certs[0].source == str(ROOT / "deploy" / "certs"), service.name
+        assert service.environment[ENV_SECURE] == CERTS_TARGET, service.name
+    router_file = ROOT / "deploy" / "zenoh" / "router.json5"
+    router_zenoh = json.loads(str(ZenohSettings(config_file=str(router_file)).to_zenoh_config()))
+    generated = ZenohSettings(tls=identity_files(CERTS_TARGET, "router"), access_control=access_control("skyseg", 3))
+    assert router_zenoh["access_control"] == json.loads(generated.to_zenoh_config().get_json("access_control")), \
+        "regenerate the access_control block of router.json5 from the table"
+    tls = router_zenoh["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] is True
+    assert tls["listen_certificate"] == f"{CERTS_TARGET}/router.pem"
+    assert tls["root_ca_certificate"] == f"{CERTS_TARGET}/ca.pem"
+
+
+def test_the_router_stand_in_takes_its_identity_from_the_variable(tmp_path):
+    args = build_parser().parse_args(["router", "--config", str(ROOT / "deploy" / "zenoh" / "router.json5")])
+    settings = router_settings(args, environ={ENV_SECURE: str(tmp_path)})
+    tls = json.loads(str(settings.to_zenoh_config()))["transport"]["link"]["tls"]
+    assert tls["listen_certificate"] == str(tmp_path / "router.pem")
+    assert tls["listen_private_key"] == str(tmp_path / "router.key")
+    assert router_settings(args, environ={}).tls is None
 
 
 def test_addresses_are_host_addresses_of_the_subnet(compose):
@@ -265,6 +303,9 @@ def test_health_check_connects_to_each_fixed_tcp_endpoint():
     (problem,) = health.check([f"tcp/127.0.0.1:{port}"])
     assert problem.startswith(f"tcp/127.0.0.1:{port}: ")
     assert health.tcp_address("tcp/[::1]:7447#iface=lo") == ("::1", 7447)
+    assert health.tcp_address("tls/10.77.0.21:7447") == ("10.77.0.21", 7447), "TLS listens on TCP"
+    (problem,) = health.check([f"tls/127.0.0.1:{port}"])
+    assert problem.startswith(f"tls/127.0.0.1:{port}: ")
 
 
 def test_health_endpoints_come_from_the_variable_then_the_config_file(monkeypatch, tmp_path):

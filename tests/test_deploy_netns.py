@@ -1,5 +1,6 @@
 """deploy/docker-compose.yml run by the namespace runner: a router, a leader and three followers,
-each in its own network namespace on one bridge (root and iproute2; skipped otherwise).
+each in its own network namespace on one bridge (root and iproute2; skipped otherwise), every
+link mutual TLS with identities issued for the test (a copy of deploy/ with its own certs/).
 
 Every test removes what it made: the runner tears down on exit, and each test's `finally` runs
 `deploy netns down` for its run folder and checks that no namespace of the run is left.
@@ -8,7 +9,9 @@ Every test removes what it made: the runner tears down on exit, and each test's 
 from __future__ import annotations
 
 import json
+import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,9 +20,19 @@ from pathlib import Path
 
 import pytest
 
+from skyseg_edge.certs import issue_swarm
 from skyseg_edge.cli import build_parser
 from skyseg_edge.netns import runner
-from skyseg_edge.netns.namespaces import list_namespaces, netns_unavailable_reason
+from skyseg_edge.netns.compose import read_compose
+from skyseg_edge.netns.namespaces import (
+    add_namespace,
+    add_veth_pair,
+    configure_interface,
+    list_namespaces,
+    netns_unavailable_reason,
+    remove_namespaces,
+    run_ip,
+)
 from skyseg_edge.netns.network import Member, SwarmNetwork
 from swarm_support import TEST_FRAMES, processes_mentioning, random_weights, skyseg, wait_for
 
@@ -30,6 +43,7 @@ COMPOSE = ROOT / "deploy" / "docker-compose.yml"
 #: The issue's bound for kernel against application bytes on a data-carrying link.
 TOLERANCE = 0.05
 MISSION_TIMEOUT_S = 240
+OUTSIDER = str(Path(__file__).with_name("tls_outsider.py"))
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -42,6 +56,18 @@ def needs_namespaces():
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
     return random_weights(tmp_path_factory.mktemp("weights"))
+
+
+@pytest.fixture(scope="module")
+def compose_file(tmp_path_factory) -> Path:
+    """A copy of deploy/ (compose file and Zenoh files) with the swarm's identities in its
+    certs/, each naming its service's compose address, as the compose file's header says."""
+    deploy = tmp_path_factory.mktemp("deploy")
+    shutil.copy(COMPOSE, deploy / COMPOSE.name)
+    shutil.copytree(COMPOSE.parent / "zenoh", deploy / "zenoh")
+    hosts = {service.name: [str(service.address)] for service in read_compose(COMPOSE).services}
+    issue_swarm(deploy / "certs", swarm="skyseg", followers=3, hosts=hosts)
+    return deploy / COMPOSE.name
 
 
 def weight_args(weights) -> list[str]:
@@ -68,13 +94,13 @@ def down_and_check_clean(run_dir: Path, prefix: str | None) -> None:
 
 
 @pytest.fixture(scope="module")
-def mission(tmp_path_factory, weights):
+def mission(tmp_path_factory, weights, compose_file):
     """One mission of the compose swarm, in the foreground: `up` returns when the leader is done."""
     run_dir = tmp_path_factory.mktemp("netns-mission")
     completed = None
     try:
         completed = subprocess.run(
-            skyseg("deploy", "netns", "up", "--run-dir", str(run_dir), *weight_args(weights),
+            skyseg("deploy", "netns", "up", "-f", str(compose_file), "--run-dir", str(run_dir), *weight_args(weights),
                    "--extra-args", f"leader=--frames {TEST_FRAMES} --no-pictures"),
             capture_output=True, text=True, timeout=MISSION_TIMEOUT_S,
         )
@@ -94,6 +120,7 @@ def test_the_compose_swarm_flies_its_frames_in_namespaces(mission):
     results = run_dir / "volumes" / "results" / "mission"
     summary = json.loads((results / "summary.json").read_text())
     assert summary["frames"] == TEST_FRAMES and summary["frames_complete"] == TEST_FRAMES
+    assert summary["config"]["secure"] is True
     assert summary["bytes"]["result"]["data_bytes"] == 3 * TEST_FRAMES * 1_440_000
     for follower_id in (1, 2, 3):
         report = json.loads((results / f"follower-{follower_id}.json").read_text())
@@ -127,10 +154,11 @@ def test_follower_links_agree_with_the_followers_counters(mission):
         assert 0 <= links[service]["overhead"] <= TOLERANCE, stdout
 
 
-def test_detached_up_then_down_removes_everything(tmp_path, weights):
+def test_detached_up_then_down_removes_everything(tmp_path, weights, compose_file):
     prefix = None
     try:
-        completed = subprocess.run(skyseg("deploy", "netns", "up", "--detach", "--run-dir", str(tmp_path),
+        completed = subprocess.run(skyseg("deploy", "netns", "up", "-f", str(compose_file), "--detach",
+                                          "--run-dir", str(tmp_path),
                                           *weight_args(weights)), capture_output=True, text=True, timeout=60)
         assert completed.returncode == 0, completed.stdout + completed.stderr
         prefix = run_state(tmp_path)["prefix"]
@@ -147,8 +175,9 @@ def test_detached_up_then_down_removes_everything(tmp_path, weights):
     assert again.returncode == 0 and "nothing is up" in again.stdout
 
 
-def test_ctrl_c_on_up_tears_everything_down(tmp_path, weights):
-    process = subprocess.Popen(skyseg("deploy", "netns", "up", "--run-dir", str(tmp_path), *weight_args(weights)),
+def test_ctrl_c_on_up_tears_everything_down(tmp_path, weights, compose_file):
+    process = subprocess.Popen(skyseg("deploy", "netns", "up", "-f", str(compose_file), "--run-dir", str(tmp_path),
+                                      *weight_args(weights)),
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     prefix = None
     try:
@@ -169,6 +198,71 @@ def test_a_second_up_in_the_same_run_folder_is_refused(tmp_path):
     (tmp_path / runner.STATE_FILE).write_text("{}")
     with pytest.raises(runner.DeployError, match="holds a deployment that is up"):
         runner.up(COMPOSE, tmp_path, build_parser(), log=lambda _line: None)
+
+
+def test_a_missing_certificate_folder_is_reported_before_anything_is_made(tmp_path):
+    (tmp_path / "deploy").mkdir()
+    shutil.copy(COMPOSE, tmp_path / "deploy" / COMPOSE.name)
+    shutil.copytree(COMPOSE.parent / "zenoh", tmp_path / "deploy" / "zenoh")
+    completed = subprocess.run(skyseg("deploy", "netns", "up", "-f", str(tmp_path / "deploy" / COMPOSE.name),
+                                      "--run-dir", str(tmp_path / "run")), capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 2
+    assert f"the bind mount source {tmp_path / 'deploy' / 'certs'} does not exist" in completed.stderr
+    assert "skyseg-edge certs" in completed.stderr
+    assert not (tmp_path / "run" / runner.STATE_FILE).exists()
+
+
+def test_a_namespace_without_a_certificate_gets_nothing(tmp_path, weights, compose_file, tmp_path_factory):
+    """An extra namespace on the swarm's bridge reaches every node's port, but over plain TCP or
+    with another CA's certificate it delivers nothing to the swarm and hears nothing of it."""
+    other = tmp_path_factory.mktemp("other-ca")
+    issue_swarm(other, swarm="skyseg", followers=3, hosts={"follower-1": ["10.77.0.99"]})
+    run_dir = tmp_path / "run"
+    prefix = None
+    outsiders: list[subprocess.Popen] = []
+    extra = None
+    try:
+        completed = subprocess.run(skyseg("deploy", "netns", "up", "-f", str(compose_file), "--detach",
+                                          "--run-dir", str(run_dir), *weight_args(weights),
+                                          "--extra-args", f"leader=--frames {TEST_FRAMES} --no-pictures"),
+                                   capture_output=True, text=True, timeout=60)
+        assert completed.returncode == 0, completed.stdout + completed.stderr
+        prefix = run_state(run_dir)["prefix"]
+        extra = f"{prefix}-outsider"
+        add_namespace(extra)
+        add_veth_pair(extra, "eth0", f"{prefix}-net", "outsider")
+        run_ip("-n", f"{prefix}-net", "link", "set", "outsider", "master", "br0", "up")
+        configure_interface(extra, "eth0", "10.77.0.99/24")
+        # The network lets it in (once the leader listens, it accepts the TCP connection): only TLS stops it.
+        probe = ("import socket, time\nfor _ in range(600):\n    try: socket.create_connection(('10.77.0.11', 7447), 5)\n"
+                 "    except OSError: time.sleep(0.2); continue\n    print('reached'); break")
+        reached = subprocess.run(["ip", "netns", "exec", extra, sys.executable, "-c", probe],
+                                 capture_output=True, text=True, timeout=150)
+        assert reached.stdout.strip() == "reached", reached.stderr
+        for name, identity in (("plain", []), ("other-ca", [str(other), "follower-1"])):
+            log = open(tmp_path / f"{name}.log", "w")
+            outsiders.append(subprocess.Popen(
+                ["ip", "netns", "exec", extra, sys.executable, OUTSIDER, "skyseg", "tls/10.77.0.11:7447", *identity],
+                stdout=log, stderr=subprocess.STDOUT, start_new_session=True))
+        summary = run_dir / "volumes" / "results" / "mission" / "summary.json"
+        wait_for(summary.exists, MISSION_TIMEOUT_S, "the mission's summary")
+        for process in outsiders:
+            process.send_signal(signal.SIGTERM)
+            process.wait(timeout=30)
+    finally:
+        for process in outsiders:
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGKILL)
+                process.wait()
+        if extra:
+            remove_namespaces([extra])
+        down_and_check_clean(run_dir, prefix)
+    summary = json.loads(summary.read_text())
+    assert summary["frames_complete"] == TEST_FRAMES and summary["config"]["secure"] is True
+    assert summary["malformed"] == {} and summary["rejected"] == {}, "an outsider's message got in"
+    for name in ("plain", "other-ca"):
+        said = (tmp_path / f"{name}.log").read_text()
+        assert "ready" in said and "received 0" in said, f"the {name} outsider heard the swarm: {said}"
 
 
 def test_a_bad_compose_file_is_reported_before_anything_is_made(tmp_path):

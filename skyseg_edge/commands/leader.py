@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
             "confusion": node.confusion.tolist(),
             "config": {**vars(context.config), "device": context.emulation.device.name,
                        "link": context.emulation.link.name, "pace": str(context.emulation.pace),
-                       "secure": bool(args.secure)},
+                       "secure": transport.secure},
             **transport.counters.snapshot(),
         }
     try:

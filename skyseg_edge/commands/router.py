@@ -7,12 +7,16 @@ It takes the zenohd options a compose file uses, so the namespace runner starts 
   skyseg-edge router --listen tcp/10.77.0.10:7447 --no-multicast-scouting
 
 It prints one `ready [ENDPOINTS]` line with its listen endpoints, then runs until SIGINT or
-SIGTERM and closes its session (exit 0); a config it cannot use is reported with exit 1.
+SIGTERM and closes its session (exit 0); a config it cannot use is reported with exit 1. With
+SKYSEG_ZENOH_SECURE=DIR it flies mutual TLS with DIR's router identity (`router_settings`);
+the access list is the config file's (deploy/zenoh/router.json5).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 import sys
 
 HELP = "run a Zenoh router (zenohd's options) for a swarm without zenohd"
@@ -28,11 +32,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="accepted for zenohd compatibility: multicast scouting is always off here")
 
 
-def router_settings(args: argparse.Namespace):
-    """The router's ZenohSettings: router mode, the file and endpoints of the command line."""
-    from skyseg_edge.transport import ZenohSettings
+def router_settings(args: argparse.Namespace, environ=os.environ):
+    """The router's ZenohSettings: router mode, the file and endpoints of the command line.
 
-    return ZenohSettings(mode="router", config_file=args.config, listen=args.listen, connect=args.connect)
+    With SKYSEG_ZENOH_SECURE=DIR, mutual TLS with the router's identity from DIR
+    (`certs.identity_files(DIR, "router")`) in place of the file's TLS files: zenohd reads its
+    certificates from its config file, at paths of its container, which the namespace runner
+    does not have; it maps this variable's folder instead (docs/deployment.md)."""
+    from skyseg_edge.certs import ROUTER, identity_files
+    from skyseg_edge.transport import ZenohSettings
+    from skyseg_edge.transport.config import ENV_SECURE
+
+    settings = ZenohSettings(mode="router", config_file=args.config, listen=args.listen, connect=args.connect)
+    identity_dir = environ.get(ENV_SECURE, "").strip()
+    if identity_dir:
+        settings = dataclasses.replace(settings, tls=identity_files(identity_dir, ROUTER))
+    return settings
 
 
 def run(args: argparse.Namespace) -> int:

@@ -204,6 +204,18 @@ def _check_host() -> None:
         raise DeployError(reason)
 
 
+def _check_bind_mounts(compose: ComposeFile) -> None:
+    """Every bind mount's source must exist (Docker would mount an empty folder in its place:
+    missing certificates would show as a TLS error deep in a node's log)."""
+    for service in compose.services:
+        for mount in service.mounts:
+            if not mount.named_volume and not Path(mount.source).exists():
+                hint = (" (issue the swarm's identities first: the `skyseg-edge certs` command in the compose "
+                        "file's header)" if mount.target.endswith("/certs") else "")
+                raise DeployError(f"service {service.name}: the bind mount source {mount.source} does not "
+                                  f"exist{hint}")
+
+
 def up(compose_path: Path, run_dir: Path, parser: argparse.ArgumentParser, *, extra_args: Sequence[str] = (),
        shape: Sequence[str] = (), detach: bool = False, exit_code_from: str = "leader", log: Log = print) -> int:
     """Plan (`parser` checks every command, see `plan_services`), build and start the swarm; in
@@ -219,6 +231,7 @@ def up(compose_path: Path, run_dir: Path, parser: argparse.ArgumentParser, *, ex
                           f"run `skyseg-edge deploy netns down --run-dir {run_dir}` first")
     prefix = f"{NAMESPACE_PREFIX}{os.getpid()}"
     plans = plan_services(compose, run_dir, parser, extra_args=extra_args, shape=shape)
+    _check_bind_mounts(compose)
     run_dir.mkdir(parents=True, exist_ok=True)
     for volume in compose.volumes:
         (run_dir / "volumes" / volume).mkdir(parents=True, exist_ok=True)

@@ -24,6 +24,7 @@ Environment variables:
     ZENOH_CONFIG                  the same, Zenoh's own variable: read when SKYSEG_ZENOH_CONFIG is unset
     SKYSEG_ZENOH_ALLOW_MULTICAST  1 to let multicast scouting follow the file / Zenoh default
     SKYSEG_ZENOH_ALLOW_SHM        1 to let shared memory follow the file / Zenoh default
+    SKYSEG_ZENOH_SECURE           a folder of identities (`skyseg-edge certs`): as `--secure DIR`
 An empty variable counts as unset.
 """
 
@@ -47,6 +48,7 @@ ENV_CONFIG = "SKYSEG_ZENOH_CONFIG"
 ENV_ZENOH_CONFIG = "ZENOH_CONFIG"
 ENV_ALLOW_MULTICAST = "SKYSEG_ZENOH_ALLOW_MULTICAST"
 ENV_ALLOW_SHM = "SKYSEG_ZENOH_ALLOW_SHM"
+ENV_SECURE = "SKYSEG_ZENOH_SECURE"
 
 MODES = ("peer", "client", "router")
 DEFAULT_MODE = "peer"
@@ -127,6 +129,9 @@ class ZenohSettings:
     #: Zenoh's `access_control` section (`access.access_control`): with `tls`, it replaces the
     #: file's, so the nodes of a secure swarm enforce who may do what on which key.
     access_control: Mapping | None = None
+    #: A folder of the swarm's identities (SKYSEG_ZENOH_SECURE) in which the node, once its name
+    #: is known, finds its `tls` (`options.zenoh_settings`, the router's settings).
+    identity_dir: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode is not None and self.mode not in MODES:
@@ -158,6 +163,7 @@ class ZenohSettings:
                          or base.config_file),
             allow_multicast=base.allow_multicast or environ.get(ENV_ALLOW_MULTICAST, "").strip() == "1",
             allow_shared_memory=base.allow_shared_memory or environ.get(ENV_ALLOW_SHM, "").strip() == "1",
+            identity_dir=environ.get(ENV_SECURE, "").strip() or base.identity_dir,
         )
 
     def with_overrides(

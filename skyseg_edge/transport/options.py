@@ -4,7 +4,8 @@ Embedded default topology (no router): the leader listens on `tcp/127.0.0.1:7447
 listen on a free loopback port and connect to the leader; gossip scouting tells followers about
 each other, so BN statistics go follower to follower directly. Deployments override endpoints
 with `--listen` / `--connect`, a JSON5 file (`--zenoh-config`) or the SKYSEG_ZENOH_* variables
-(precedence: role defaults < config file < environment < command line). `--secure DIR` gives
+(precedence: role defaults < config file < environment < command line). `--secure DIR` (or
+SKYSEG_ZENOH_SECURE=DIR) gives
 the node its identity from DIR (`certs.identity_files`: its node name picks its key), makes
 every default endpoint `tls/`, and applies the swarm's access list (`access.access_control` for
 `--swarm` and `--followers`: who may put, subscribe and declare what on which key).
@@ -51,9 +52,10 @@ def zenoh_settings(args: argparse.Namespace, role: str) -> ZenohSettings:
         mode=args.zenoh_mode, listen=args.listen, connect=args.connect, config_file=args.zenoh_config,
     )
     protocol = "tcp"
-    if getattr(args, "secure", None):
+    identity_dir = getattr(args, "secure", None) or settings.identity_dir
+    if identity_dir:
         node = node_name(role, getattr(args, "id", LEADER_ID) if role == FOLLOWER else LEADER_ID)
-        settings = dataclasses.replace(settings, tls=identity_files(args.secure, node),
+        settings = dataclasses.replace(settings, tls=identity_files(identity_dir, node),
                                        access_control=access_control(args.swarm, args.followers))
         protocol = "tls"
     if settings.config_file is not None:

@@ -168,6 +168,8 @@ class Transport:
         self._subscribers: list[zenoh.Subscriber] = []
         self._token: zenoh.LivelinessToken | None = None
         self._closed = False
+        #: Mutual TLS on every link (and, with it, the access list of `--secure`).
+        self.secure = settings.tls is not None
         self._session = _open_session(settings)
         try:
             self._subscribers.append(
