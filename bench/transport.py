@@ -16,7 +16,9 @@ preallocated buffer. Zenoh and TCP rounds are interleaved, so load on the machin
 
 Then, for our RefinementResult (600x400): publish-to-decoded time, from `sent_wall_ns` (stamped
 when `Transport.send_result` encodes) to `Transport.decode` returning in the leader's consumer
-thread, results sent every 20 ms so none waits behind another.
+thread, results sent every 20 ms so none waits behind another; over plain TCP and over mutual
+TLS with the swarm's access list (what `--secure` flies: identities issued for the run), in
+alternating halves of the count so load on the machine hits both alike.
 """
 
 from __future__ import annotations
@@ -28,12 +30,15 @@ import socket
 import struct
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from bench.harness import REPO_ROOT, Options, machine_info, machine_line
 from skyseg_edge.arguments import STDOUT, add_json_argument, write_json_output
+from skyseg_edge.certs import identity_files, issue_swarm
 from skyseg_edge.protocol import RefinementResult
 import zenoh
 
@@ -45,6 +50,7 @@ from skyseg_edge.transport import (
     stop_on_signals,
 )
 from skyseg_edge.transport import keys
+from skyseg_edge.transport.access import access_control
 
 NAME = "transport"
 TITLE = "Transport: Zenoh against a TCP socket"
@@ -152,9 +158,21 @@ def serve_tcp(port: int) -> None:
                 _send_frame(conn, OP_ECHO, 0, b"ack")
 
 
-def send_results(listen_port: int, connect_port: int, count: int) -> None:
+def result_settings(role: str, listen_port: int, connect_port: int | None, identities: Path | None) -> ZenohSettings:
+    """The settings of the result transit's leader or follower: plain TCP, or (`identities`)
+    mutual TLS with the node's identity and the swarm's access list, as `--secure` gives."""
+    protocol = "tcp" if identities is None else "tls"
+    connect = None if connect_port is None else [loopback_endpoint(connect_port, protocol)]
+    if identities is None:
+        return ZenohSettings(listen=[loopback_endpoint(listen_port)], connect=connect)
+    node = keys.node_name(role, 0 if role == keys.LEADER else 1)
+    return ZenohSettings(listen=[loopback_endpoint(listen_port, protocol)], connect=connect,
+                         tls=identity_files(identities, node), access_control=access_control(SWARM, 1))
+
+
+def send_results(listen_port: int, connect_port: int, count: int, identities: Path | None = None) -> None:
     """A follower that sends `count` 600x400 results to the leader, one every 20 ms."""
-    settings = ZenohSettings(listen=[loopback_endpoint(listen_port)], connect=[loopback_endpoint(connect_port)])
+    settings = result_settings(keys.FOLLOWER, listen_port, connect_port, identities)
     rng = np.random.default_rng(0)
     labels = rng.integers(0, 23, RESULT_HW).astype(np.int16)
     probabilities = rng.random(RESULT_HW, dtype=np.float32)
@@ -329,16 +347,14 @@ def _measure(clients: dict, rounds: int, burst: dict[int, int]) -> tuple[dict, d
     return one_way_ns, throughput
 
 
-def measure_result_transit(quick: bool) -> dict:
-    """Publish-to-decoded time of 600x400 RefinementResults, follower process -> leader."""
-    count = QUICK_RESULT_COUNT if quick else RESULT_COUNT
+def _result_samples(count: int, identities: Path | None, transit_ns: list[int], decode_ns: list[int]) -> int:
+    """Receive `count` results from a follower process into the sample lists; the payload size."""
     leader_port, follower_port = free_loopback_ports(2)
     inbox: queue.Queue = queue.Queue()
-    transit_ns, decode_ns = [], []
-    settings = ZenohSettings(listen=[loopback_endpoint(leader_port)])
+    settings = result_settings(keys.LEADER, leader_port, None, identities)
     with Transport(settings, swarm=SWARM, role="leader", node_id=0) as leader:
         leader.subscribe_results(inbox)
-        follower = Child("results", follower_port, leader_port, count)
+        follower = Child("results", follower_port, leader_port, count, identities or "-")
         try:
             for _ in range(count):
                 received = inbox.get(timeout=REPLY_TIMEOUT_S)
@@ -350,10 +366,29 @@ def measure_result_transit(quick: bool) -> dict:
                 decode_ns.append(decoded_ns - received.received_wall_ns)
         finally:
             follower.close()
+    return delivery.envelope.payload_bytes
+
+
+def measure_result_transit(quick: bool) -> tuple[dict, dict]:
+    """Publish-to-decoded time of 600x400 RefinementResults, follower process -> leader: over
+    plain TCP and over mutual TLS with the access list, in alternating halves."""
+    count = QUICK_RESULT_COUNT if quick else RESULT_COUNT
+    samples = {False: ([], []), True: ([], [])}
+    with tempfile.TemporaryDirectory(prefix="bench-transport-") as folder:
+        identities = Path(folder)
+        issue_swarm(identities, swarm=SWARM, followers=1)
+        for half in (count // 2, count - count // 2):
+            for secure in (False, True):
+                payload_bytes = _result_samples(half, identities if secure else None, *samples[secure])
+    plain, tls = (_transit_record(count, payload_bytes, *samples[secure]) for secure in (False, True))
+    return plain, tls
+
+
+def _transit_record(count: int, payload_bytes: int, transit_ns: list[int], decode_ns: list[int]) -> dict:
     publish_to_decoded = _percentiles_ms(transit_ns)
     return {
         "hw": list(RESULT_HW),
-        "payload_bytes": delivery.envelope.payload_bytes,
+        "payload_bytes": payload_bytes,
         "count": count,
         "publish_to_decoded": publish_to_decoded,
         "received_to_decoded": _percentiles_ms(decode_ns),
@@ -364,10 +399,13 @@ def measure_result_transit(quick: bool) -> dict:
 
 def measure(options: Options) -> dict:
     """The `transport` suite of `python -m bench`: Zenoh vs TCP rows and the result's transit."""
+    plain, tls = measure_result_transit(options.quick)
     return {
         "quick": options.quick,
         "transports": measure_transports(options.quick),
-        "result": measure_result_transit(options.quick),
+        "result": plain,
+        "result_tls": tls,
+        "tls_over_plain_p50": tls["publish_to_decoded"]["p50_ms"] / plain["publish_to_decoded"]["p50_ms"],
     }
 
 
@@ -404,11 +442,17 @@ def markdown(result: dict) -> str:
     lines += [
         "",
         f"RefinementResult {width}x{height} ({transit['payload_bytes']:,} B payload), {transit['count']} sent "
-        f"every {RESULT_INTERVAL_S * 1000:.0f} ms, default config: publish-to-decoded p50 "
-        f"{transit['publish_to_decoded']['p50_ms']:.3f} ms, p95 {transit['publish_to_decoded']['p95_ms']:.3f} ms "
-        f"(target p50 <= {transit['target_p50_ms']} ms: {'met' if transit['meets_target'] else 'NOT met'}); "
-        f"of which received-to-decoded p50 {transit['received_to_decoded']['p50_ms']:.3f} ms",
+        f"every {RESULT_INTERVAL_S * 1000:.0f} ms over each link, alternating halves (target p50 <= "
+        f"{transit['target_p50_ms']} ms)",
+        "",
+        "| link | publish-to-decoded p50 ms | p95 ms | received-to-decoded p50 ms | target |",
+        "| --- | ---: | ---: | ---: | --- |",
     ]
+    for label, record in (("plain TCP", transit), ("mutual TLS + access list", result["result_tls"])):
+        lines.append(f"| {label} | {record['publish_to_decoded']['p50_ms']:.3f} | "
+                     f"{record['publish_to_decoded']['p95_ms']:.3f} | {record['received_to_decoded']['p50_ms']:.3f} | "
+                     f"{'met' if record['meets_target'] else 'NOT met'} |")
+    lines += ["", f"- TLS / plain, publish-to-decoded p50: {result['tls_over_plain_p50']:.2f}x"]
     return "\n".join(lines)
 
 
@@ -419,7 +463,7 @@ def serve(args: list[str]) -> None:
     elif kind == "tcp":
         serve_tcp(int(ports[0]))
     else:
-        send_results(int(ports[0]), int(ports[1]), int(ports[2]))
+        send_results(int(ports[0]), int(ports[1]), int(ports[2]), None if ports[3] == "-" else Path(ports[3]))
 
 
 def main() -> None:

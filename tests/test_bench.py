@@ -167,6 +167,9 @@ def test_transport_compares_zenoh_with_tcp(bench_run):
     assert [row["payload_bytes"] for row in rows] == [100, 71_488, 1_440_000]
     assert all({"zenoh", "tcp", "zenoh_over_tcp"} <= set(row) for row in rows)
     assert record["result"]["result"]["payload_bytes"] > 1_440_000
+    secure = record["result"]["result_tls"]
+    assert secure["count"] == record["result"]["result"]["count"] and secure["payload_bytes"] > 1_440_000
+    assert record["result"]["tls_over_plain_p50"] > 0
 
 
 @pytest.mark.slow
