@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import queue
 import signal
 import subprocess
@@ -9,10 +11,14 @@ import sys
 import time
 
 import pytest
+import zenoh
 
+from skyseg_edge.certs import identity_files, issue_swarm
 from skyseg_edge.cli import build_parser
 from skyseg_edge.commands.router import router_settings
-from skyseg_edge.transport import LivelinessEvent, Transport, ZenohSettings, free_loopback_ports, loopback_endpoint
+from skyseg_edge.transport import LivelinessEvent, Transport, ZenohSettings, free_loopback_ports, keys, loopback_endpoint
+from skyseg_edge.transport.access import access_control
+from skyseg_edge.transport.config import ENV_SECURE
 
 SWARM = "skyseg-router-test"
 TIMEOUT_S = 15.0
@@ -75,3 +81,58 @@ def test_router_reports_a_bad_config_file(tmp_path):
     completed = subprocess.run([sys.executable, "-m", "skyseg_edge", "router", "-c", str(tmp_path / "none.json5")],
                                capture_output=True, text=True, timeout=30)
     assert completed.returncode == 1 and "cannot read Zenoh config file" in completed.stderr
+
+
+def test_a_secure_router_holds_a_member_to_its_row_on_the_routed_path(tmp_path):
+    """The stand-in with its identity from SKYSEG_ZENOH_SECURE and the access list in its file:
+    a client holding follower 2's certificate (it enforces nothing itself) reaches the leader
+    only through the router, which passes its result/2 and its own token and drops its result/3
+    and the token of follower 3."""
+    issue_swarm(tmp_path / "certs", swarm=SWARM, followers=3)
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
+    config = tmp_path / "router.json5"
+    config.write_text(json.dumps({"listen": {"endpoints": [endpoint]}, "access_control": access_control(SWARM, 3),
+                                  "scouting": {"multicast": {"enabled": False}},
+                                  "transport": {"shared_memory": {"enabled": False}}}))
+    router = subprocess.Popen([sys.executable, "-m", "skyseg_edge", "router", "-c", str(config)],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              env={**os.environ, ENV_SECURE: str(tmp_path / "certs")})
+    try:
+        line = router.stdout.readline()
+        assert line.startswith("ready") and endpoint in line, line + router.stdout.read()
+        leader_settings = ZenohSettings(listen=[loopback_endpoint(0, "tls")], connect=[endpoint],
+                                        tls=identity_files(tmp_path / "certs", "leader"),
+                                        access_control=access_control(SWARM, 3))
+        intruder_settings = ZenohSettings(mode="client", connect=[endpoint],
+                                          tls=identity_files(tmp_path / "certs", "follower-2"))
+        results: queue.Queue = queue.Queue()
+        alive: queue.Queue = queue.Queue()
+        with Transport(leader_settings, swarm=SWARM, role="leader", node_id=0, followers=3) as leader:
+            leader.subscribe_results(results)
+            leader.subscribe_liveliness(alive)
+            intruder = zenoh.open(intruder_settings.to_zenoh_config())
+            try:
+                tokens = [intruder.liveliness().declare_token(keys.alive_key(SWARM, "follower", i)) for i in (2, 3)]
+                joined(alive, "follower", 2)
+                for _ in range(20):
+                    for follower_id in (2, 3):
+                        intruder.put(keys.result_key(SWARM, follower_id), b"x")
+                    time.sleep(0.05)
+                time.sleep(1)
+                for token in tokens:
+                    token.undeclare()
+            finally:
+                intruder.close()
+        got = []
+        while not results.empty():
+            got.append(results.get().key)
+        events = []
+        while not alive.empty():
+            event = alive.get()
+            events.append((event.role, event.node_id))
+    finally:
+        router.kill()
+        router.wait()
+    assert keys.result_key(SWARM, 2) in got, "the routed path carried nothing: the test proves nothing"
+    assert keys.result_key(SWARM, 3) not in got
+    assert ("follower", 3) not in events
