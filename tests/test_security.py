@@ -124,3 +124,12 @@ def test_a_members_certificate_grants_only_its_own_keys(tmp_path):
     said = (tmp_path / "intruder.log").read_text()
     assert "received 0 []" in said, f"the intruder heard what its certificate may not read: {said}"
     assert "skyseg/alive/follower/1" in said, f"the intruder was not in the swarm at all: {said}"
+
+
+def test_the_printed_summary_says_how_the_links_were_secured_and_what_the_nodes_refused():
+    from skyseg_edge.nodes.swarm import _security_line
+
+    secure = {"config": {"secure": True}, "malformed": {}, "rejected": {}}
+    assert _security_line(secure) == "links mutual TLS + access list by identity  messages the nodes refused 0"
+    insecure = {"config": {"secure": False}, "malformed": {"result": 3}, "rejected": {"bnstats": {"stale": 2}}}
+    assert _security_line(insecure) == "links plain TCP, no authentication (--insecure)  messages the nodes refused 5"

@@ -316,12 +316,24 @@ def run_swarm(plan: SwarmPlan, *, show_progress: bool = True, signals: StopSigna
     return MissionOutcome(0, summary=launcher.summary())
 
 
+def _security_line(summary: dict) -> str:
+    """How the links were secured, and what the nodes refused (what Zenoh's access control and
+    TLS refuse never reaches a node: it is in Zenoh's log only, docs/security.md)."""
+    secure = summary.get("config", {}).get("secure")
+    links = ("links mutual TLS + access list by identity" if secure
+             else "links plain TCP, no authentication (--insecure)")
+    refused = sum(summary.get("malformed", {}).values()) + sum(
+        count for reasons in summary.get("rejected", {}).values() for count in reasons.values())
+    return f"{links}  messages the nodes refused {refused}"
+
+
 def format_summary(summary: dict) -> str:
     """The summary as a Markdown table for the terminal."""
     lines = [
         f"frames {summary['frames']}  complete {summary['frames_complete']}  degraded {summary['frames_degraded']}  "
         f"followers {summary['followers']}  fused {summary['fused_shape'][1]}x{summary['fused_shape'][0]}"
         + (f"  mIoU {summary['miou']:.2f}%" if "miou" in summary else ""),
+        _security_line(summary),
         "",
         "| message | messages | data bytes | payload bytes |",
         "| --- | ---: | ---: | ---: |",
