@@ -76,6 +76,7 @@ def test_leader_and_three_followers_fly_frames_with_the_papers_byte_counts(missi
     assert all(len(r["cells"]) == 3 and all(c["arrived"] for c in r["cells"]) for r in records)
     assert len(list((out / "frames").glob("frame-*.png"))) == TEST_FRAMES
     assert "per follower per frame: result 1,440,000 B, BN stats 142,976 B" in stdout
+    assert "links mutual TLS + access list by identity  messages the nodes refused 0" in stdout
     assert not processes_mentioning(str(out))
 
 

@@ -161,7 +161,6 @@ def access_control(swarm: str, followers: int, table: tuple[Grant, ...] = ACCESS
     everything: dict[str, dict[str, list[str]]] = {INGRESS: {}, EGRESS: {}}
     for name, role, node_id in _members(followers):
         allowed = grants_of(role, node_id)
-        allowed[EGRESS].setdefault("declare_subscriber", [])
         ids = []
         for flow in (INGRESS, EGRESS):
             # One rule per set of keys: Zenoh's rules name messages and keys together.
