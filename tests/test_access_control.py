@@ -81,3 +81,45 @@ def test_zenoh_takes_the_section_with_tls_and_it_needs_tls(tmp_path):
     assert len(json.loads(config.get_json("access_control/rules"))) == len(section["rules"])
     with pytest.raises(ValueError, match="needs mutual TLS"):
         ZenohSettings(access_control=section)
+
+
+def test_a_query_row_lets_only_the_replying_role_answer(tmp_path):
+    """A membership query as two new rows (the leader replies, followers ask), with real
+    sessions: follower 2 gets the leader's answer and not the one follower 3's certificate
+    forges from a session that enforces nothing itself (without follower 2's access list, both
+    arrive: all replies are kept, none consolidated away)."""
+    import time
+
+    import zenoh
+
+    from skyseg_edge.certs import issue_swarm
+    from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
+    from skyseg_edge.transport.access import QUERY, REPLY
+
+    issue_swarm(tmp_path, swarm="skyseg", followers=3)
+    table = (*ACCESS_TABLE, Grant("members", LEADER, REPLY, ("{swarm}/members",)),
+             Grant("members", FOLLOWER, QUERY, ("{swarm}/members",)))
+    section = access_control("skyseg", 3, table)
+    endpoint, forger = (loopback_endpoint(port, "tls") for port in free_loopback_ports(2))
+
+    def session(node: str, enforcing: bool, **endpoints) -> zenoh.Session:
+        return zenoh.open(ZenohSettings(tls=identity_files(tmp_path, node), access_control=section if enforcing else None,
+                                        **endpoints).to_zenoh_config())
+
+    sessions = [session("leader", True, listen=(endpoint,))]
+    try:
+        sessions.append(session("follower-3", False, connect=(endpoint,), listen=(forger,)))
+        sessions.append(session("follower-2", True, connect=(endpoint, forger), listen=(loopback_endpoint(0, "tls"),)))
+        leader, follower_3, follower_2 = sessions
+        queryables = [leader.declare_queryable("skyseg/members", lambda q: q.reply("skyseg/members", b"leader")),
+                      follower_3.declare_queryable("skyseg/members", lambda q: q.reply("skyseg/members", b"forged"))]
+        time.sleep(2)
+        replies = follower_2.get("skyseg/members", timeout=2, consolidation=zenoh.ConsolidationMode.NONE)
+        answers = sorted(reply.ok.payload.to_bytes() for reply in replies if reply.ok)
+        assert answers == [b"leader"]
+        assert [r for r in follower_2.get("skyseg/result/*", timeout=1) if r.ok] == []
+        for queryable in queryables:
+            queryable.undeclare()
+    finally:
+        for opened in reversed(sessions):
+            opened.close()
