@@ -4,6 +4,7 @@ outsider, with real processes."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import stat
 import subprocess
@@ -17,6 +18,7 @@ from cryptography.x509.oid import NameOID
 from swarm_support import random_weights, skyseg, start, stop_all, wait_for
 from skyseg_edge.certs import identity_files, issue_swarm
 from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
+from skyseg_edge.transport.config import ENV_SECURE
 
 OUTSIDER = str(Path(__file__).with_name("tls_outsider.py"))
 INTRUDER = str(Path(__file__).with_name("acl_intruder.py"))
@@ -133,3 +135,19 @@ def test_the_printed_summary_says_how_the_links_were_secured_and_what_the_nodes_
     assert _security_line(secure) == "links mutual TLS + access list by identity  messages the nodes refused 0"
     insecure = {"config": {"secure": False}, "malformed": {"result": 3}, "rejected": {"bnstats": {"stale": 2}}}
     assert _security_line(insecure) == "links plain TCP, no authentication (--insecure)  messages the nodes refused 5"
+
+
+@pytest.mark.slow
+def test_an_insecure_swarm_ignores_an_identity_folder_in_the_shell(tmp_path):
+    """`skyseg-edge swarm` decides its children's security itself: SKYSEG_ZENOH_SECURE left in
+    the shell neither breaks `--insecure` (its plain endpoints) nor makes it secure."""
+    leader_weights, follower_weights = random_weights(tmp_path)
+    out = tmp_path / "mission"
+    completed = subprocess.run(
+        skyseg("swarm", "--insecure", "--followers", "1", "--frames", "1", "--out", str(out), "--quiet",
+               "--no-pictures", "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights)),
+        capture_output=True, text=True, timeout=240, env={**os.environ, ENV_SECURE: str(tmp_path / "elsewhere")})
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_complete"] == 1 and summary["config"]["secure"] is False
+    assert "links plain TCP, no authentication (--insecure)" in completed.stdout

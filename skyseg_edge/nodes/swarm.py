@@ -37,6 +37,7 @@ from skyseg_edge.nodes.lifeline import Lifeline
 from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log, with_follower_bytes
 from skyseg_edge.progress import Progress
 from skyseg_edge.transport import FOLLOWER, LEADER
+from skyseg_edge.transport.config import ENV_SECURE
 from skyseg_edge.transport.options import LocalSwarmEndpoints
 
 #: Seconds a child gets after SIGTERM, when the swarm is stopped (a signal, a failed child),
@@ -138,7 +139,9 @@ class SwarmLauncher:
         logs.mkdir(parents=True, exist_ok=True)
         log_path = logs / f"{name}.log"
         log_file = open(log_path, "w", encoding="utf-8")
-        env = {**os.environ, **thread_environment(self.plan.threads or share.threads), "PYTHONUNBUFFERED": "1",
+        # The launcher decides the children's security (its own CA, or --insecure), not the shell.
+        inherited = {key: value for key, value in os.environ.items() if key != ENV_SECURE}
+        env = {**inherited, **thread_environment(self.plan.threads or share.threads), "PYTHONUNBUFFERED": "1",
                **self.lifeline.environment()}
         process = subprocess.Popen(_node_command(role, args + _share_args(share, self.plan.threads)),
                                    stdout=log_file, stderr=subprocess.STDOUT, env=env,
