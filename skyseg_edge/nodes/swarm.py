@@ -38,6 +38,7 @@ from skyseg_edge.nodes.records import FRAME_LOG, FrameLogTail, read_frame_record
 from skyseg_edge.progress import Progress
 from skyseg_edge.recording import follower_recording_path
 from skyseg_edge.transport import FOLLOWER, LEADER
+from skyseg_edge.transport.config import ENV_SECURE
 from skyseg_edge.transport.options import LocalSwarmEndpoints
 
 #: Seconds a child gets after SIGTERM, when the swarm is stopped (a signal, a failed child),
@@ -141,7 +142,9 @@ class SwarmLauncher:
         logs.mkdir(parents=True, exist_ok=True)
         log_path = logs / f"{name}.log"
         log_file = open(log_path, "w", encoding="utf-8")
-        env = {**os.environ, **thread_environment(self.plan.threads or share.threads), "PYTHONUNBUFFERED": "1",
+        # The launcher decides the children's security (its own CA, or --insecure), not the shell.
+        inherited = {key: value for key, value in os.environ.items() if key != ENV_SECURE}
+        env = {**inherited, **thread_environment(self.plan.threads or share.threads), "PYTHONUNBUFFERED": "1",
                **self.lifeline.environment()}
         process = subprocess.Popen(_node_command(role, args + _share_args(share, self.plan.threads)),
                                    stdout=log_file, stderr=subprocess.STDOUT, env=env,
@@ -321,12 +324,24 @@ def run_swarm(plan: SwarmPlan, *, show_progress: bool = True, signals: StopSigna
     return MissionOutcome(0, summary=launcher.summary())
 
 
+def _security_line(summary: dict) -> str:
+    """How the links were secured, and what the nodes refused (what Zenoh's access control and
+    TLS refuse never reaches a node: it is in Zenoh's log only, docs/security.md)."""
+    secure = summary.get("config", {}).get("secure")
+    links = ("links mutual TLS + access list by identity" if secure
+             else "links plain TCP, no authentication (--insecure)")
+    refused = sum(summary.get("malformed", {}).values()) + sum(
+        count for reasons in summary.get("rejected", {}).values() for count in reasons.values())
+    return f"{links}  messages the nodes refused {refused}"
+
+
 def format_summary(summary: dict) -> str:
     """The summary as a Markdown table for the terminal."""
     lines = [
         f"frames {summary['frames']}  complete {summary['frames_complete']}  degraded {summary['frames_degraded']}  "
         f"followers {summary['followers']}  fused {summary['fused_shape'][1]}x{summary['fused_shape'][0]}"
         + (f"  mIoU {summary['miou']:.2f}%" if "miou" in summary else ""),
+        _security_line(summary),
         "",
         "| message | messages | data bytes | payload bytes |",
         "| --- | ---: | ---: | ---: |",

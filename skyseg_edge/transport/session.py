@@ -183,6 +183,8 @@ class Transport:
         self._closed = False
         self._lease_s = json.loads(settings.to_zenoh_config().get_json("transport/link/tx/lease")) / 1000
         self._queryables: list[zenoh.Queryable] = []
+        #: Mutual TLS on every link (and, with it, the access list of `--secure`).
+        self.secure = settings.tls is not None
         self._session = _open_session(settings)
         try:
             self._subscribers.append(
