@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import queue
 
 import numpy as np
 import pytest
 
 from skyseg_edge.config import MissionConfig
-from skyseg_edge.nodes.admission import check_bnstats, check_request, check_result, payload_limits
+from skyseg_edge.nodes.admission import check_bnstats, check_report, check_request, check_result, payload_limits
 from skyseg_edge.protocol import BnStats, DecodeError, PatchRequest, RefinementResult, encode
+from skyseg_edge.transport.counters import ByteCounters
 from skyseg_edge.transport import Inbox, LivelinessEvent, Received, keys
 from skyseg_edge.world import mission_world
 
@@ -82,6 +84,26 @@ def test_bn_statistics_come_from_another_member():
     check_bnstats(stats(3), CONFIG, own_id=2)
     assert reason_of(check_bnstats, stats(2), CONFIG, own_id=2) == "sender_id"
     assert reason_of(check_bnstats, stats(4), CONFIG, own_id=2) == "sender_id"
+
+
+def test_a_followers_real_report_passes_and_a_report_the_summary_would_trip_on_is_refused():
+    counters = ByteCounters()
+    counters.record("sent", "bnstats", sender="follower-2", receiver="follower-1", frame_id=0,
+                    data_bytes=71_488, payload_bytes=72_000)
+    counters.record_malformed("patch", "box")
+    real = {"node": "follower-2", "frames": 1, **counters.snapshot()}
+    check_report(2, real)
+    assert reason_of(check_report, 2, {**real, "node": "follower-3"}) == "node"
+    assert reason_of(check_report, 2, {**real, "frames": -1}) == "frames"
+    assert reason_of(check_report, 2, {**real, "malformed": {"patch": "1"}}) == "counters"
+    assert reason_of(check_report, 2, {**real, "rejected": {"patch": 1}}) == "counters"
+    assert reason_of(check_report, 2, {k: v for k, v in real.items() if k != "received"}) == "counters"
+    bad_tally = json.loads(json.dumps(real))
+    bad_tally["sent"]["by_type"]["bnstats"]["data_bytes"] = True
+    assert reason_of(check_report, 2, bad_tally) == "counters"
+    bad_frame = json.loads(json.dumps(real))
+    bad_frame["sent"]["by_frame_link"]["0"] = {"follower-2->follower-1": {"messages": 1}}
+    assert reason_of(check_report, 2, bad_frame) == "counters"
 
 
 def test_payload_limits_admit_a_real_result_and_nothing_much_larger(world):

@@ -131,6 +131,63 @@ def test_killing_a_follower_mid_run_degrades_its_cells_and_the_run_ends(tmp_path
     assert not processes_mentioning(str(tmp_path))
 
 
+def test_a_leader_and_followers_started_by_hand_report_the_whole_swarms_figures(tmp_path, weights):
+    """No launcher: the leader asks the followers for their counters over Zenoh, so its own
+    summary has the paper's BN-stat figures, and its records the followers' bytes."""
+    leader_weights, follower_weights = weights
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0])
+    common = ["--followers", "3", "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights)]
+    followers = [start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen", loopback_endpoint(0),
+                              "--report", str(tmp_path / f"follower-{i}.json"), *common),
+                       tmp_path / f"follower-{i}.log") for i in (1, 2, 3)]
+    leader = start(skyseg("leader", "--frames", str(TEST_FRAMES), "--out", str(tmp_path), "--quiet",
+                          "--listen", endpoint, "--no-pictures", *common), tmp_path / "leader.log")
+    try:
+        assert leader.wait(timeout=240) == 0, (tmp_path / "leader.log").read_text()
+        status = json.loads((tmp_path / "status.json").read_text())
+        summary = json.loads((tmp_path / "summary.json").read_text())
+        for follower in followers:
+            follower.send_signal(signal.SIGTERM)
+            assert follower.wait(timeout=10) == 0
+    finally:
+        stop_all([leader, *followers])
+    assert status["state"] == "done"
+    assert summary["frames"] == TEST_FRAMES and summary["frames_complete"] == TEST_FRAMES
+    assert summary["follower_reports"] == ["follower-1", "follower-2", "follower-3"]
+    assert summary["followers_unreported"] == []
+    bnstats = summary["bytes"]["bnstats"]
+    assert bnstats["messages"] == 6 * TEST_FRAMES and bnstats["data_bytes"] == 6 * TEST_FRAMES * 71_488
+    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976}
+    records = frames_written(tmp_path)
+    assert summed_bytes(records, "follower_bytes") == summary["follower_bytes"]
+    # What the leader was told is what each follower counted at the end (its --report file).
+    for i in (1, 2, 3):
+        report = json.loads((tmp_path / f"follower-{i}.json").read_text())
+        for direction in ("sent", "received"):
+            for link, tally in report[direction]["by_link"].items():
+                assert summary["follower_bytes"][direction]["by_link"][link] == tally
+        assert report["received"]["by_type"]["bnstats"]["data_bytes"] == 2 * TEST_FRAMES * 71_488
+
+
+def test_a_follower_that_never_reports_is_named_in_the_summary(tmp_path, weights):
+    leader_weights, follower_weights = weights
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0])
+    common = ["--followers", "2", "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights)]
+    follower = start(skyseg("follower", "--id", "1", "--connect", endpoint, "--listen", loopback_endpoint(0), *common),
+                     tmp_path / "follower-1.log")
+    leader = start(skyseg("leader", "--frames", "1", "--out", str(tmp_path), "--quiet", "--wait-s", "3",
+                          "--listen", endpoint, "--no-pictures", *common), tmp_path / "leader.log")
+    try:
+        assert leader.wait(timeout=240) == 0, (tmp_path / "leader.log").read_text()
+    finally:
+        stop_all([leader, follower])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["follower_reports"] == ["follower-1"]
+    assert summary["followers_unreported"] == ["follower-2"]
+    assert "no report from follower-2" in (tmp_path / "leader.log").read_text()
+    assert json.loads((tmp_path / "status.json").read_text())["state"] == "done"
+
+
 def test_garbage_on_every_key_is_counted_and_nothing_crashes(tmp_path, weights):
     leader_weights, follower_weights = weights
     port = free_loopback_ports(1)[0]

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import queue
+import threading
 import time
 
 import numpy as np
 import pytest
 import zenoh
 
-from skyseg_edge.protocol import BnStats, PatchRequest, RefinementResult, encode
+from skyseg_edge.protocol import BnStats, DecodeError, PatchRequest, RefinementResult, encode
 from skyseg_edge.transport import (
     LivelinessEvent,
     Received,
@@ -181,3 +182,41 @@ def test_in_real_time_a_message_is_held_until_its_modelled_delivery_and_never_mu
     started = time.monotonic()
     assert Transport._hold(forged, delivery_ms=5.0, received_wall_ns=arrived_ns) == arrived_ns + round(MAX_HOLD_MS * 1e6)
     assert time.monotonic() - started < 1.0
+
+
+def test_a_followers_report_reaches_the_leader_when_it_answers_and_a_bad_one_is_counted():
+    """The end-of-mission report query: the follower answers from its own thread when it is
+    ready; a report that `admit` refuses, or one that is not JSON, is counted and left out."""
+    leader_port, first_port, second_port = free_loopback_ports(3)
+    queries_1, queries_2 = queue.Queue(), queue.Queue()
+    with (
+        Transport(settings(leader_port), swarm=SWARM, role="leader", node_id=0, followers=2) as leader,
+        Transport(settings(first_port, leader_port), swarm=SWARM, role="follower", node_id=1) as first,
+        Transport(settings(second_port, leader_port), swarm=SWARM, role="follower", node_id=2) as second,
+    ):
+        first.serve_report(queries_1)
+        second.serve_report(queries_2)
+        time.sleep(0.5)  # the queryables' declarations reach the leader
+
+        def answer_later(transport, queries, report):
+            query = queries.get(timeout=TIMEOUT_S)
+            time.sleep(0.3)  # the node finishes its frame first
+            transport.answer_report(query, report)
+
+        good = {"node": "follower-1", "frames": 3}
+        threads = [threading.Thread(target=answer_later, args=(first, queries_1, good)),
+                   threading.Thread(target=answer_later, args=(second, queries_2, {"node": "follower-9"}))]
+        for thread in threads:
+            thread.start()
+
+        def admit(follower_id, report):
+            if report["node"] != f"follower-{follower_id}":
+                raise DecodeError("not its own", reason="node")
+
+        started = time.monotonic()
+        reports = leader.collect_reports(TIMEOUT_S, admit=admit)
+        for thread in threads:
+            thread.join()
+        assert reports == {1: good}
+        assert time.monotonic() - started < TIMEOUT_S / 2, "the query ends once every follower answered"
+        assert leader.counters.snapshot()["rejected"] == {keys.REPORT: {"node": 1}}

@@ -41,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.atomic import write_json_atomic
     from skyseg_edge.nodes.admission import payload_limits
     from skyseg_edge.nodes.leader import LeaderNode
-    from skyseg_edge.nodes.records import summarise
+    from skyseg_edge.nodes.records import FRAME_LOG, summarise, with_follower_bytes, write_frame_log
+    from skyseg_edge.transport.keys import node_name
     from skyseg_edge.nodes.runtime import load_weights, node_context, node_radio, open_transport
     from skyseg_edge.pipeline import LeaderModel
     from skyseg_edge.transport import stop_on_signals
@@ -59,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
                           out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet)
         try:
             records = node.run(stop, args.wait_s)
+            follower_reports = node.follower_reports(stop)
         except BaseException as error:
             node.write_status("failed", f"{type(error).__name__}: {error}")
             raise
@@ -75,9 +77,17 @@ def run(args: argparse.Namespace) -> int:
         }
     try:
         write_json_atomic(out_dir / "leader.json", report)
-        summary = summarise(records, followers=args.followers, leader_counters=report, confusion=node.confusion,
-                            class_names=context.world.class_names, fused_hw=context.world.setup.fused_hw,
-                            extra={"config": report["config"]})
+        reports = [follower_reports[i] for i in sorted(follower_reports)]
+        records = with_follower_bytes(records, reports)
+        write_frame_log(out_dir / FRAME_LOG, records)
+        reported = [r["node"] for r in reports]
+        summary = summarise(records, followers=args.followers, leader_counters=report, follower_counters=reports,
+                            confusion=node.confusion, class_names=context.world.class_names,
+                            fused_hw=context.world.setup.fused_hw,
+                            extra={"config": report["config"], "follower_reports": reported,
+                                   "followers_unreported": [node_name("follower", i)
+                                                            for i in context.config.follower_ids
+                                                            if node_name("follower", i) not in reported]})
         write_json_atomic(out_dir / "summary.json", summary, indent=2)
     except BaseException as error:
         node.write_status("failed", f"{type(error).__name__}: {error}")

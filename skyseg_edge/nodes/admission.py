@@ -13,6 +13,8 @@ acts on a field these checks have not seen.
 - A refinement result (leader): it answers a frame the leader has flown (none from the future)
   and its maps have the mission's capture size.
 - BN statistics (follower): from another member of the swarm.
+- A follower's report (leader, at the end of the mission): in that follower's name, with counters
+  of the shape the summary adds up (tallies of non-negative integers, per type, link and frame).
 
 Frame ids have no window on the follower's side: a request or BN statistics of another frame
 change nothing a later real message depends on (`nodes/follower.py`), and a frame's scene must
@@ -95,3 +97,52 @@ def check_bnstats(stats: BnStats, config: MissionConfig, *, own_id: int) -> None
     if stats.sender_id == own_id:
         raise DecodeError(f"BN statistics in the name of this follower ({own_id})", reason="sender_id")
     _members(config, (stats.sender_id,), "sender_id")
+
+
+_TALLY_FIELDS = ("messages", "data_bytes", "payload_bytes")
+
+
+def _check_tallies(tallies: object, where: str) -> None:
+    if not isinstance(tallies, dict):
+        raise DecodeError(f"{where} is not an object", reason="counters")
+    for name, tally in tallies.items():
+        if not isinstance(tally, dict) or any(
+                isinstance(tally.get(f), bool) or not isinstance(tally.get(f), int) or tally[f] < 0
+                for f in _TALLY_FIELDS):
+            raise DecodeError(f"{where}[{name!r}] is not a tally of non-negative integers {_TALLY_FIELDS}",
+                              reason="counters")
+
+
+def _check_counts(counts: object, where: str, depth: int) -> None:
+    """{name: n} (depth 1) or {name: {name: n}} (depth 2) of non-negative integers."""
+    if not isinstance(counts, dict):
+        raise DecodeError(f"{where} is not an object", reason="counters")
+    for name, value in counts.items():
+        if depth > 1:
+            _check_counts(value, f"{where}[{name!r}]", depth - 1)
+        elif isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise DecodeError(f"{where}[{name!r}] is not a non-negative integer", reason="counters")
+
+
+def check_report(follower_id: int, report: dict) -> None:
+    """A follower's end-of-mission report (`FollowerNode.report`) as the leader reads it: named
+    for the follower whose key it came on, and every counter the summary adds up well formed."""
+    if report.get("node") != keys.node_name(keys.FOLLOWER, follower_id):
+        raise DecodeError(f"report of {report.get('node')!r} on follower {follower_id}'s key", reason="node")
+    for direction in ("sent", "received"):
+        counted = report.get(direction)
+        if not isinstance(counted, dict):
+            raise DecodeError(f"no {direction} counters", reason="counters")
+        for view in ("by_type", "by_link"):
+            _check_tallies(counted.get(view), f"{direction}.{view}")
+        for view in ("by_frame", "by_frame_link"):
+            frames = counted.get(view)
+            if not isinstance(frames, dict):
+                raise DecodeError(f"{direction}.{view} is not an object", reason="counters")
+            for frame, tallies in frames.items():
+                _check_tallies(tallies, f"{direction}.{view}[{frame!r}]")
+    _check_counts(report.get("malformed"), "malformed", 1)
+    _check_counts(report.get("rejected"), "rejected", 2)
+    frames = report.get("frames")
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
+        raise DecodeError("frames is not a non-negative integer", reason="frames")

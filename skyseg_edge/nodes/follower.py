@@ -16,6 +16,10 @@ real ones must pass: a request of any frame is served in turn (at most `MAX_PEND
 wait; a newer one pushes out the oldest, counted), the peers' statistics are awaited only for
 the frame just before the request's, and a new leader (its liveliness token back after it left)
 starts the follower afresh. The node keeps running until SIGINT / SIGTERM.
+
+At the end of a mission the leader asks every follower for its report (the queryable
+`<swarm>/report/<id>`); the follower answers between requests, once its peers' statistics of its
+last frame are in, so the leader's summary counts every BN-stat byte whoever launched the swarm.
 """
 
 from __future__ import annotations
@@ -49,6 +53,8 @@ MAX_PENDING_REQUESTS = 4
 #: How far (device ms) this follower's clock may be ahead of a request's delivery before it is
 #: set back to it: a follower is ahead of the leader only by its own work since its last request.
 CLOCK_RESET_MS = 30_000.0
+#: Report queries waiting at most: the leader asks once per mission.
+MAX_REPORT_QUERIES = 4
 #: BN-statistic arrivals remembered for the device clock, oldest forgotten first.
 _BN_DELIVERIES_KEPT = 256
 
@@ -70,6 +76,8 @@ class FollowerNode:
         self.bank = PeerStatsBank(max_age_frames)
         self.inbox = Inbox()
         self.pending: collections.deque[tuple[PatchRequest, Delivery]] = collections.deque()
+        #: The leader's report queries (`Transport.serve_report`), answered between requests.
+        self.report_queries: queue.Queue = queue.Queue(maxsize=MAX_REPORT_QUERIES)
         self.bn_delivery_ms: dict[tuple[int, int], float] = {}
         self.previous: PatchRequest | None = None
         self.frames_done = 0
@@ -136,6 +144,19 @@ class FollowerNode:
         except queue.Empty:
             pass
 
+    def _await_peer_statistics(self, request: PatchRequest, stop: threading.Event) -> list[int]:
+        """Drain the inbox until every other participant of `request` that is still alive has
+        shared its statistics of that frame, or `--peer-wait-ms` passed; the peers still missing."""
+        frame = request.frame_id
+        peers = [p for p in request.participants if p != self.id]
+        deadline = time.monotonic() + self.peer_wait_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            alive = self.transport.alive_followers()
+            if all(self.bank.has(peer, frame) or peer not in alive for peer in peers):
+                break
+            self._drain(POLL_S)
+        return [peer for peer in peers if not self.bank.has(peer, frame)]
+
     def _wait_for_peers(self, request: PatchRequest, stop: threading.Event) -> None:
         """Hold until the peers of the previous frame have shared its statistics (or time out),
         if the previous request was of the frame just before this one: only those are used. A
@@ -144,13 +165,7 @@ class FollowerNode:
             return
         frame = self.previous.frame_id
         peers = [p for p in self.previous.participants if p != self.id]
-        deadline = time.monotonic() + self.peer_wait_s
-        while not stop.is_set() and time.monotonic() < deadline:
-            alive = self.transport.alive_followers()
-            if all(self.bank.has(peer, frame) or peer not in alive for peer in peers):
-                break
-            self._drain(POLL_S)
-        missing = [peer for peer in peers if not self.bank.has(peer, frame)]
+        missing = self._await_peer_statistics(self.previous, stop)
         if missing:
             self.frames_without_peers += 1
             log.warning("frame %d: no BN statistics of frame %d from followers %s; adapting without them",
@@ -158,6 +173,19 @@ class FollowerNode:
         delivered = [self.bn_delivery_ms[(peer, frame)] for peer in peers if (peer, frame) in self.bn_delivery_ms]
         if delivered:
             self.clock.receive(max(delivered))
+
+    def _answer_report_queries(self, stop: threading.Event) -> None:
+        """Answer the leader's report queries, each once this follower's counters hold the whole
+        of its last frame: every waiting request served (the caller's condition), and its peers'
+        statistics of that frame in (or `--peer-wait-ms` passed)."""
+        while not stop.is_set():
+            try:
+                query = self.report_queries.get_nowait()
+            except queue.Empty:
+                return
+            if self.previous is not None and self.model.bn is not None:
+                self._await_peer_statistics(self.previous, stop)
+            self.transport.answer_report(query, self.report())
 
     # -- one frame -----------------------------------------------------------------------
 
@@ -205,11 +233,13 @@ class FollowerNode:
         self.transport.subscribe_patch_requests(self.inbox)
         self.transport.subscribe_bnstats(self.inbox)
         self.transport.subscribe_liveliness(self.inbox)
+        self.transport.serve_report(self.report_queries)
         self.transport.prepare_publishers([])
         self.transport.announce()
         log.info("%s ready (swarm %s)", self.name, self.config.swarm)
         while not stop.is_set():
             if not self.pending:
+                self._answer_report_queries(stop)
                 self._drain(POLL_S)
                 continue
             request, delivery = self.pending.popleft()
@@ -219,7 +249,8 @@ class FollowerNode:
             self._serve(request, delivery)
 
     def report(self) -> dict:
-        """What this follower did, for the mission summary."""
+        """What this follower did, for the mission summary: the answer to the leader's report
+        query and the `--report` file."""
         return {
             "node": self.name,
             "frames": self.frames_done,

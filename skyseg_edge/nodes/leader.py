@@ -15,6 +15,10 @@ ignores other ids). A follower that vanishes (liveliness) gets no more cells, on
 back gets cells again. A follower that is alive but missed a frame's deadline is silent: it gets
 no cells, so it costs one deadline and not one per frame, until it answers (its late result
 arrives) or `SILENT_PROBE_FRAMES` frames have passed, when it is given a cell again.
+
+After the last frame the leader asks every follower for its report over Zenoh
+(`follower_reports`), so its summary holds the followers' counters (the BN statistics that go
+follower to follower) whoever started the processes.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.emulation import DeviceClock, FrameTimes, Pace, StageTime
 from skyseg_edge.metrics import confusion_matrix, mean_iou
 from skyseg_edge.nodes import stages
-from skyseg_edge.nodes.admission import check_result
+from skyseg_edge.nodes.admission import check_report, check_result
 from skyseg_edge.nodes.pictures import PictureWriter, frame_picture
 from skyseg_edge.nodes.records import FrameLog, counter_delta, counter_totals
 from skyseg_edge.config import MissionConfig
@@ -52,6 +56,9 @@ POLL_S = 0.02
 MAX_RESULT_LEAD_MS = 30_000.0
 #: Frames a silent follower goes without cells before it is given one again.
 SILENT_PROBE_FRAMES = 5
+#: How long the leader waits for the followers' reports at the end of the mission: a follower
+#: answers once its peers' statistics of its last frame are in (at most --peer-wait-ms, 5 s).
+REPORT_WAIT_S = 10.0
 
 
 @dataclass
@@ -315,6 +322,19 @@ class LeaderNode:
             self.pictures.submit(self.out_dir / "frames" / f"frame-{frame_id:05d}.png", frame_picture,
                                  image, output.coarse_labels, fused.labels, ground_truth, boxes, title)
         return record
+
+    def follower_reports(self, stop: threading.Event, timeout_s: float = REPORT_WAIT_S) -> dict[int, dict]:
+        """Every member's own report (counters of everything it sent and received), asked over
+        Zenoh at the end of the mission (`Transport.collect_reports`, checked by
+        `check_report`); a follower that does not answer is named in the log (and the summary)."""
+        if stop.is_set():
+            return {}
+        reports = self.transport.collect_reports(timeout_s, stop, admit=check_report)
+        missing = [node_name(FOLLOWER, i) for i in self.config.follower_ids if i not in reports]
+        if missing:
+            log.warning("no report from %s within %.0f s: their counters are not in the summary",
+                        ", ".join(missing), timeout_s)
+        return reports
 
     def run(self, stop: threading.Event, wait_timeout_s: float) -> list[dict]:
         """Fly the mission; the frame records."""

@@ -13,9 +13,12 @@ end a `summary.json` built from the records and the byte counters of every node:
 - `leader_bytes`: the leader's counters per direction (`sent`, `received`), `by_type` and
   `by_link`; the frame records' `leader_bytes` (what each frame added) sum to it;
 - `follower_bytes`: the same for every follower's counters added up (BN statistics both ways,
-  results sent, requests received); the launcher writes each frame record's `follower_bytes`
-  (the followers' messages carrying that frame's id) once the followers' reports are in, and
-  these sum to it (a message of a frame the leader never flew is only in the total);
+  results sent, requests received), from the reports the leader asks the followers for at the
+  end of the mission; the leader then rewrites each frame record with its `follower_bytes` (the
+  followers' messages carrying that frame's id), and these sum to it (a message of a frame the
+  leader never flew is only in the total);
+- `follower_reports` / `followers_unreported`: the members whose reports are in, and those that
+  never answered (their counters are missing from the figures);
 - `latency_ms`: per stage and `e2e`, `p50` / `p95` on the wall clock and `device_p50` /
   `device_p95` on the device clock;
 - `overruns`: frames where the host took longer than the device would have, overruns per stage,
@@ -35,6 +38,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
+from skyseg_edge.atomic import write_text_atomic
 from skyseg_edge.metrics import iou_per_class, mean_iou
 
 MESSAGE_TYPES = ("patch_request", "result", "bnstats")
@@ -211,6 +215,12 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
     if extra:
         summary.update(extra)
     return summary
+
+
+def write_frame_log(path: Path, records: list[dict]) -> None:
+    """`frames.jsonl` rewritten whole with `records` (under a temporary name, then renamed): the
+    leader's, once the followers' reports have added each record's `follower_bytes`."""
+    write_text_atomic(path, "".join(json.dumps(record) + "\n" for record in records))
 
 
 class FrameLog:

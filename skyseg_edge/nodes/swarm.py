@@ -3,9 +3,9 @@
 The launcher never opens a Zenoh session itself; it starts every UAV with subprocess (never a
 fork of a process that has one), gives each its share of the cores, points the followers at the
 leader's loopback endpoint, and watches the mission through the leader's `status.json` and
-`frames.jsonl`. When the leader is done it stops the followers (SIGTERM: they close their
-sessions and write their reports), merges every node's counters into `summary.json`, and prints
-the summary.
+`frames.jsonl`. When the leader is done (it has asked the followers for their counters and
+written `summary.json` with them) it stops the followers (SIGTERM: they close their sessions and
+write their reports) and prints the summary.
 
 No child outlives the launcher: SIGINT, SIGTERM and SIGHUP stop every child (SIGTERM, then
 SIGKILL after `STOP_GRACE_S`; `nodes/interrupts.py`), and every child watches the launcher's
@@ -27,14 +27,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from skyseg_edge.atomic import write_json_atomic, write_text_atomic
+from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.certs import issue_swarm
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
 from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import Lifeline
-from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, summarise, trim_frame_log, with_follower_bytes
+from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, trim_frame_log
 from skyseg_edge.progress import Progress
 from skyseg_edge.transport import FOLLOWER, LEADER
 from skyseg_edge.transport.options import LocalSwarmEndpoints
@@ -239,25 +237,9 @@ class SwarmLauncher:
         write_json_atomic(self.plan.out_dir / "status.json", {**status, "state": "failed", "reason": reason})
 
     def summary(self) -> dict:
-        """summary.json from the leader's records and report and every follower's report."""
-        out = self.plan.out_dir
-        leader_report = json.loads((out / "leader.json").read_text())
-        follower_reports = []
-        for follower_id in range(1, self.plan.followers + 1):
-            path = out / f"follower-{follower_id}.json"
-            if path.exists():
-                follower_reports.append(json.loads(path.read_text()))
-        records = with_follower_bytes(self._frames_done(), follower_reports)
-        write_text_atomic(out / FRAME_LOG, "".join(json.dumps(record) + "\n" for record in records))
-        summary = summarise(
-            records, followers=self.plan.followers, leader_counters=leader_report,
-            follower_counters=follower_reports, confusion=np.array(leader_report["confusion"]),
-            class_names=tuple(leader_report["class_names"]), fused_hw=tuple(leader_report["fused_hw"]),
-            extra={"config": leader_report["config"],
-                   "follower_reports": [r["node"] for r in follower_reports]},
-        )
-        write_json_atomic(out / "summary.json", summary, indent=2)
-        return summary
+        """The leader's summary.json: it holds every follower's counters, which the leader asked
+        them for over Zenoh before it exited."""
+        return json.loads((self.plan.out_dir / "summary.json").read_text())
 
 
 @dataclass

@@ -4,6 +4,8 @@
     <swarm>/result/<follower>        follower -> leader      RefinementResult
     <swarm>/bnstats/<to>/<from>      follower -> follower    BnStats (one put per peer)
     <swarm>/alive/<role>/<id>        liveliness token of every node
+    <swarm>/report/<follower>        follower's queryable   its report (JSON), asked by the leader
+                                                            at the end of the mission
 
 Ids are non-negative decimal integers without leading zeros; the leader's id is 0.
 """
@@ -17,6 +19,7 @@ PATCH = "patch"
 RESULT = "result"
 BNSTATS = "bnstats"
 ALIVE = "alive"
+REPORT = "report"
 
 LEADER = "leader"
 FOLLOWER = "follower"
@@ -28,7 +31,7 @@ LEADER_ID = 0
 _FORBIDDEN_SWARM_CHARS = frozenset("/*$#?")
 _ID = re.compile(r"0|[1-9][0-9]*")
 #: Number of id chunks after `<swarm>/<kind>`.
-_ID_CHUNKS = {PATCH: 1, RESULT: 1, BNSTATS: 2}
+_ID_CHUNKS = {PATCH: 1, RESULT: 1, BNSTATS: 2, REPORT: 1}
 
 
 class ParsedKey(NamedTuple):
@@ -42,7 +45,7 @@ class ParsedKey(NamedTuple):
     @property
     def sender_id(self) -> int:
         """The id of the node that puts on this data key: the leader's on a patch key, else the
-        last id (a result's follower, a BN-stat key's sender)."""
+        last id (a result's follower, a BN-stat key's sender, a report's follower)."""
         return LEADER_ID if self.kind == PATCH else self.ids[-1]
 
 
@@ -85,6 +88,11 @@ def bnstats_key(swarm: str, to_id: int, from_id: int) -> str:
     return f"{validate_swarm(swarm)}/{BNSTATS}/{_id(to_id)}/{_id(from_id)}"
 
 
+def report_key(swarm: str, follower_id: int) -> str:
+    """The key of follower `follower_id`'s report queryable."""
+    return f"{validate_swarm(swarm)}/{REPORT}/{_id(follower_id)}"
+
+
 def alive_key(swarm: str, role: str, node_id: int) -> str:
     return f"{validate_swarm(swarm)}/{ALIVE}/{_role(role)}/{_id(node_id)}"
 
@@ -97,6 +105,11 @@ def all_results(swarm: str) -> str:
 def bnstats_to(swarm: str, to_id: int) -> str:
     """Subscription expression: BN stats from every peer addressed to `to_id`."""
     return f"{validate_swarm(swarm)}/{BNSTATS}/{_id(to_id)}/*"
+
+
+def all_reports(swarm: str) -> str:
+    """Query expression: the report of every follower."""
+    return f"{validate_swarm(swarm)}/{REPORT}/*"
 
 
 def all_alive(swarm: str) -> str:

@@ -31,6 +31,7 @@ modelled transit of zero, nothing held twice.)
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import queue
 import threading
@@ -72,6 +73,10 @@ _LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS})
 #: Largest payload accepted on a key kind unless the node sets its mission's own bound: a
 #: request is a few hundred bytes; results and BN statistics are bounded by the codec's limits.
 DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024}
+#: Largest follower report the leader reads (a few kB per frame of counters at most).
+MAX_REPORT_BYTES = 4 * 1024 * 1024
+#: How often the leader looks for the stop event while it waits for the followers' reports.
+_REPORT_POLL_S = 0.05
 #: How long `claim` asks between two looks for another holder of this node's id.
 _CLAIM_POLL_S = 0.25
 #: In real time, the longest a message is held past its arrival (its transit and its sender's
@@ -262,6 +267,85 @@ class Transport:
         key = keys.bnstats_key(self.swarm, to_id, stats.sender_id)
         receiver = keys.node_name(keys.FOLLOWER, to_id)
         return self._send(key, stats, receiver=receiver, sent_device_ms=sent_device_ms)
+
+    # -- end-of-mission reports ----------------------------------------------------------
+
+    def serve_report(self, queries: queue.Queue) -> None:
+        """Declare this follower's report queryable (`keys.report_key`). Each query goes to
+        `queries`, for the node to answer with `answer_report` once its counters are complete
+        (a Zenoh thread must not wait for that); a query beyond the queue's size is refused at once."""
+        key = keys.report_key(self.swarm, self.node_id)
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                queries.put_nowait(query)
+            except queue.Full:
+                query.reply_err(b"too many report queries waiting")
+                query.drop()
+
+        with self._lock:
+            self._check_open()
+            self._subscribers.append(self._session.declare_queryable(key, on_query))
+
+    def answer_report(self, query: zenoh.Query, report: Mapping) -> None:
+        """Reply to a report query (`serve_report`) with `report` as JSON, and end the query."""
+        try:
+            query.reply(keys.report_key(self.swarm, self.node_id), json.dumps(report).encode("utf-8"))
+        finally:
+            query.drop()
+
+    def collect_reports(self, timeout_s: float, stop: threading.Event | None = None,
+                        admit: Callable[[int, dict], None] | None = None) -> dict[int, dict]:
+        """Ask every follower of the swarm for its report and wait for the answers (all
+        queryables answered, `timeout_s` passed, or `stop` set); the reports by follower id.
+
+        A reply that is not a member's, larger than `MAX_REPORT_BYTES`, not a JSON object, or that
+        `admit(follower_id, report)` refuses (`DecodeError`) is counted as malformed (kind
+        `report`) with its reason and left out."""
+        replies = self._session.get(keys.all_reports(self.swarm), target=zenoh.QueryTarget.ALL,
+                                    consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+        reports: dict[int, dict] = {}
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline + 1.0 and not (stop is not None and stop.is_set()):
+            try:
+                reply = replies.try_recv()
+            except zenoh.ZError:  # every queryable answered, or the query timed out
+                break
+            if reply is None:
+                time.sleep(_REPORT_POLL_S)
+                continue
+            if reply.ok is None:
+                log.warning("a follower refused the report query: %s", reply.err.payload.to_string())
+                continue
+            try:
+                follower_id, report = self._read_report(reply.ok, admit)
+            except DecodeError as error:
+                self.counters.record_malformed(keys.REPORT, error.reason)
+                log.warning("dropped a report on %s (%s): %s", reply.ok.key_expr, error.reason, error)
+                continue
+            reports[follower_id] = report
+        return reports
+
+    def _read_report(self, sample: zenoh.Sample, admit: Callable[[int, dict], None] | None) -> tuple[int, dict]:
+        try:
+            parsed = keys.parse_key(str(sample.key_expr))
+        except ValueError as error:
+            raise DecodeError(str(error), reason="key") from None
+        if parsed.kind != keys.REPORT:
+            raise DecodeError(f"not a {keys.REPORT} key", reason="key")
+        if self.members is not None and parsed.sender_id not in self.members:
+            raise DecodeError(f"follower {parsed.sender_id} is not in the swarm", reason="not_member")
+        if len(sample.payload) > MAX_REPORT_BYTES:
+            raise DecodeError(f"{len(sample.payload)} bytes, at most {MAX_REPORT_BYTES}", reason="too_large")
+        try:
+            report = json.loads(sample.payload.to_bytes())
+        except ValueError as error:
+            raise DecodeError(f"not JSON: {error}") from None
+        if not isinstance(report, dict):
+            raise DecodeError("not a JSON object")
+        if admit is not None:
+            admit(parsed.sender_id, report)
+        return parsed.sender_id, report
 
     def wait_for_subscribers(self, key: str, timeout_s: float) -> bool:
         """Wait until some subscriber matches `key` (a key built by `keys`); False on timeout."""
