@@ -18,13 +18,26 @@
 
 name: skyseg
 
+# Healthy while the node's Zenoh session accepts connections on its own address (the image's
+# check, polled more often so that the leader starts soon after its followers; the check is a
+# Python process, which takes seconds to start on a loaded board).
+x-uav-health: &uav-health
+  test: ["CMD", "skyseg-edge", "deploy", "health"]
+  interval: 10s
+  timeout: 30s
+  retries: 3
+  start_period: 60s
+
 x-uav: &uav
   image: skyseg-edge:0.1.0
   build:
     context: ..
     dockerfile: Dockerfile
+  # zenohd's image has no probe to run, so the UAVs wait for its start only.
   depends_on:
-    - router
+    router:
+      condition: service_started
+  healthcheck: *uav-health
   volumes:
     - ./zenoh:/etc/skyseg/zenoh:ro
     - results:/results
@@ -43,6 +56,17 @@ services:
 
   leader:
     <<: *uav
+    # The followers first: the leader starts its mission once they are up (it waits for their
+    # liveliness tokens anyway, --wait-s).
+    depends_on:
+      router:
+        condition: service_started
+      follower-1:
+        condition: service_healthy
+      follower-2:
+        condition: service_healthy
+      follower-3:
+        condition: service_healthy
     command: ["leader", "--followers", "3", "--frames", "20", "--out", "/results/mission", "--quiet"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5

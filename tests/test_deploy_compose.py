@@ -111,8 +111,14 @@ def test_addresses_are_host_addresses_of_the_subnet(compose):
 
 def test_dockerfile_pins_cpu_torch_runs_unprivileged_and_checks_health():
     dockerfile = (ROOT / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.11-slim$", dockerfile, re.M)
-    assert "pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu" in dockerfile
+    assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim$", dockerfile, re.M)
+    assert re.search(r"^FROM \$\{BASE_IMAGE\}$", dockerfile, re.M)
+    assert re.search(r"^ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu$", dockerfile, re.M)
+    assert 'pip install torch==2.13.0 --index-url "$TORCH_INDEX"' in dockerfile
+    # Offline, nothing comes from an index: torch and the package from the mounted wheelhouse.
+    assert "pip install --no-index --find-links /wheels torch==2.13.0 skyseg-edge==0.1.0" in dockerfile
+    assert "--mount=type=bind,source=deploy/wheels,target=/wheels" in dockerfile
+    assert (ROOT / "deploy" / "wheels" / "README.md").is_file()
     assert '"torch>=2.2,<2.14"' in (ROOT / "pyproject.toml").read_text()
     users = re.findall(r"^USER (\S+)$", dockerfile, re.M)
     assert users and users[-1] not in ("root", "0")
@@ -121,7 +127,55 @@ def test_dockerfile_pins_cpu_torch_runs_unprivileged_and_checks_health():
     args = build_parser().parse_args(json.loads(f"[{healthcheck}]"))
     assert (args.command, args.deploy_action) == ("deploy", "health")
     ignored = (ROOT / ".dockerignore").read_text().split()
-    assert ignored[ignored.index("*") + 1 :][:3] == ["!pyproject.toml", "!README.md", "!skyseg_edge/"]
+    assert ignored[ignored.index("*") + 1 :][:4] == ["!pyproject.toml", "!README.md", "!skyseg_edge/",
+                                                     "!deploy/wheels/"]
+
+
+def healthcheck_args(service_body):
+    test = service_body["healthcheck"]["test"]
+    assert test[:2] == ["CMD", "skyseg-edge"]
+    return build_parser().parse_args(test[2:])
+
+
+def test_every_uav_has_a_health_check_and_the_leader_starts_once_its_followers_are_healthy():
+    import yaml
+
+    services = yaml.safe_load(COMPOSE.read_text())["services"]
+    for name in ("leader", "follower-1", "follower-2", "follower-3"):
+        args = healthcheck_args(services[name])
+        assert (args.command, args.deploy_action, args.endpoint) == ("deploy", "health", None)
+        assert services[name]["depends_on"]["router"] == {"condition": "service_started"}
+    assert {name: dep["condition"] for name, dep in services["leader"]["depends_on"].items()} == {
+        "router": "service_started", "follower-1": "service_healthy", "follower-2": "service_healthy",
+        "follower-3": "service_healthy"}
+
+
+def test_the_offline_override_runs_the_router_stand_in_from_the_local_image_and_starts_on_its_health(compose):
+    import yaml
+
+    override = yaml.safe_load((ROOT / "deploy" / "docker-compose.offline.yml").read_text())["services"]
+    assert set(override) == {service.name for service in compose.services}
+    for name, body in override.items():
+        assert (body["image"], body["pull_policy"]) == ("skyseg-edge:0.1.0", "never")
+        if name != "router":
+            assert body["depends_on"]["router"] == {"condition": "service_healthy"}
+    router = build_parser().parse_args(override["router"]["command"])
+    assert router.command == "router" and router.config == "/etc/skyseg/zenoh/router.json5"
+    args = healthcheck_args(override["router"])
+    router_address = compose.service("router").address
+    assert args.endpoint == [f"tcp/{router_address}:{ZENOH_PORT}"]
+    assert set(override["leader"]["depends_on"]) == {"router", "follower-1", "follower-2", "follower-3"}
+
+
+def test_deploy_image_takes_offline_and_refuses_a_context_without_a_dockerfile(tmp_path):
+    from skyseg_edge import image
+
+    args = build_parser().parse_args(["deploy", "image", "--offline", "--engine", "podman"])
+    assert (args.deploy_action, args.offline, args.engine, args.tag) == ("image", True, "podman", "skyseg-edge:0.1.0")
+    with pytest.raises(image.ImageError, match="no Dockerfile"):
+        image.build(tmp_path, offline=True)
+    with pytest.raises(image.ImageError, match="not installed"):
+        image.find_engine("no-such-engine-here")
 
 
 # -- the compose reader's errors ------------------------------------------------------------

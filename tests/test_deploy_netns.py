@@ -95,6 +95,13 @@ def test_the_compose_swarm_flies_its_frames_in_namespaces(mission):
     summary = json.loads((results / "summary.json").read_text())
     assert summary["frames"] == TEST_FRAMES and summary["frames_complete"] == TEST_FRAMES
     assert summary["bytes"]["result"]["data_bytes"] == 3 * TEST_FRAMES * 1_440_000
+    # The leader's own summary has the BN statistics that went follower to follower: it asked
+    # the followers for their counters at the end of the mission.
+    assert summary["follower_reports"] == ["follower-1", "follower-2", "follower-3"]
+    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976}
+    bnstats = summary["bytes"]["bnstats"]
+    assert bnstats["messages"] == 6 * TEST_FRAMES and bnstats["data_bytes"] == 6 * TEST_FRAMES * 71_488
+    assert json.loads((results / "status.json").read_text())["state"] == "done"
     for follower_id in (1, 2, 3):
         report = json.loads((results / f"follower-{follower_id}.json").read_text())
         assert report["frames"] == TEST_FRAMES

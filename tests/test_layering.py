@@ -40,9 +40,10 @@ ALLOWED: dict[str, set[str]] = {
               "progress", "protocol", "transport", "world"},
     "netns": {"atomic", "emulation"},
     "health": {"transport"},
+    "image": set(),
     "commands": {"arguments", "config", "data", "emulation", "evaluation", "models", "netns", "nodes", "pipeline",
                  "progress", "protocol", "training", "transport", "world", "atomic", "provenance", "health",
-                 "certs"},
+                 "certs", "image"},
     "cli": {"arguments", "commands"},
     "__main__": {"cli"},
 }

@@ -8,6 +8,8 @@
   skyseg-edge deploy netns down   stop the services, compare kernel and node byte counters,
                                   delete the namespaces
   skyseg-edge deploy health       exit 0 if this node's Zenoh listen endpoints accept connections
+  skyseg-edge deploy image        build the node image with docker or podman; --offline: from a
+                                  wheelhouse and a local Debian base, without any network
 
 The namespace runner needs root and iproute2. Example (random-init checkpoints, 3 frames):
 
@@ -23,7 +25,7 @@ import sys
 
 from skyseg_edge.arguments import add_log_level_arguments
 
-HELP = "run the compose swarm in network namespaces; container health check"
+HELP = "build the node image; run the compose swarm in network namespaces; container health check"
 
 DEFAULT_COMPOSE = "deploy/docker-compose.yml"
 DEFAULT_RUN_DIR = "runs/deploy-netns"
@@ -55,13 +57,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     health.add_argument("--endpoint", action="append", metavar="ENDPOINT",
                         help="endpoint to check (repeatable; default: SKYSEG_ZENOH_LISTEN, else the "
                              "SKYSEG_ZENOH_CONFIG or ZENOH_CONFIG file's listen endpoints)")
-    for action in (up, down, health):  # the option of every command, also at the end of these
+    image = actions.add_parser("image", help="build the node image with docker or podman (offline with --offline)")
+    image.add_argument("--offline", action="store_true",
+                       help="make the wheelhouse (deploy/wheels/) and the Debian base image if missing, then "
+                            "build with no network")
+    image.add_argument("--tag", default="skyseg-edge:0.1.0", help="the image's name (default: %(default)s)")
+    image.add_argument("--base-image", default="localhost/skyseg-base:bookworm",
+                       help="offline: the base image, made with debootstrap if the engine lacks it "
+                            "(default: %(default)s)")
+    image.add_argument("--engine", choices=("docker", "podman"),
+                       help="container engine (default: docker if its daemon answers, else podman)")
+    image.add_argument("--mirror", help="offline: the Debian mirror for debootstrap (default: debootstrap's)")
+    image.add_argument("--context", default=".", help="the build context, with the Dockerfile (default: %(default)s)")
+    for action in (up, down, health, image):  # the option of every command, also at the end of these
         add_log_level_arguments(action)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.deploy_action == "health":
         return _health(args)
+    if args.deploy_action == "image":
+        return _image(args)
     from pathlib import Path
 
     from skyseg_edge.netns import runner
@@ -90,3 +106,18 @@ def _health(args: argparse.Namespace) -> int:
     if not problems:
         print(f"healthy: {', '.join(endpoints) or 'no listen endpoint configured'}")
     return 1 if problems else 0
+
+
+def _image(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from skyseg_edge import image
+
+    try:
+        steps = image.build(Path(args.context), offline=args.offline, tag=args.tag, base=args.base_image,
+                            engine=args.engine, mirror=args.mirror, say=lambda line: print(line, flush=True))
+    except image.ImageError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    print(f"built {args.tag} in {sum(s.seconds for s in steps):.0f} s")
+    return 0
