@@ -157,6 +157,26 @@ def test_stopping_turns_the_first_signal_into_a_hurry():
         assert signals.hurry.wait(5) and signals.received == signal.SIGHUP
 
 
+def test_a_status_is_settled_failed_only_where_the_leader_did_not_end_it(tmp_path):
+    from skyseg_edge.status import read_status, settle_status
+
+    (tmp_path / "flying").mkdir()
+    (tmp_path / "flying" / "status.json").write_text(json.dumps({"state": "flying", "alive": [1]}))
+    settle_status(tmp_path / "flying", "the leader was killed by SIGKILL")
+    assert read_status(tmp_path / "flying") == {"state": "failed", "alive": [1],
+                                                 "reason": "the leader was killed by SIGKILL"}
+    settle_status(tmp_path / "never-started", "it never started")
+    assert read_status(tmp_path / "never-started") == {"state": "failed", "reason": "it never started"}
+    (tmp_path / "done").mkdir()
+    (tmp_path / "done" / "status.json").write_text(json.dumps({"state": "done"}))
+    settle_status(tmp_path / "done", "stopped", override=True)
+    assert read_status(tmp_path / "done") == {"state": "done"}
+    settle_status(tmp_path / "flying", "stopped by SIGINT")  # the leader's own failure stays ...
+    assert read_status(tmp_path / "flying")["reason"] == "the leader was killed by SIGKILL"
+    settle_status(tmp_path / "flying", "stopped by SIGINT", override=True)  # ... unless the caller stopped it
+    assert read_status(tmp_path / "flying")["reason"] == "stopped by SIGINT"
+
+
 # -- real swarms -----------------------------------------------------------------------------
 
 

@@ -48,6 +48,7 @@ from skyseg_edge.netns.compose import ComposeFile, Service, host_value, read_com
 from skyseg_edge.netns.namespaces import list_namespaces, netns_unavailable_reason
 from skyseg_edge.netns.network import Member, SwarmNetwork
 from skyseg_edge.emulation.link import parse_link_profile
+from skyseg_edge.status import settle_status
 
 NAMESPACE_PREFIX = "skd-"
 STATE_FILE = "state.json"
@@ -123,9 +124,13 @@ def check_command(service: Service, arguments: Sequence[str], parser: argparse.A
     return args
 
 
+#: The leader's report in its output folder (`skyseg-edge leader` writes OUT/leader.json).
+LEADER_REPORT = "leader.json"
+
+
 def _report_path(args: argparse.Namespace) -> str | None:
     if args.command == "leader":
-        return str(Path(args.out) / "leader.json")
+        return str(Path(args.out) / LEADER_REPORT)
     if args.command == "follower":
         return args.report
     return None
@@ -296,6 +301,9 @@ def teardown(state: RunState, *, log: Log = print) -> list[traffic.LinkTraffic]:
             result = traffic.compare(network.counters(), reports)
             (state.run_dir / TRAFFIC_FILE).write_text(json.dumps([row.to_json() for row in result], indent=1))
             log(traffic.format_traffic(result))
+        for path in state.reports.values():  # the leader's report is OUT/leader.json, beside its status
+            if path and Path(path).name == LEADER_REPORT:
+                settle_status(Path(path).parent, "the leader ended without a final status (deploy netns tear-down)")
     finally:
         network.remove()
         left = list_namespaces(f"{state.prefix}-")

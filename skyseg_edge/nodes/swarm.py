@@ -27,13 +27,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.certs import issue_swarm
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
 from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import Lifeline
 from skyseg_edge.nodes.records import FRAME_LOG, read_frame_records, trim_frame_log
 from skyseg_edge.progress import Progress
+from skyseg_edge.status import read_status, settle_status
 from skyseg_edge.transport import FOLLOWER, LEADER
 from skyseg_edge.transport.options import LocalSwarmEndpoints
 
@@ -168,10 +168,7 @@ class SwarmLauncher:
         ], shares[0])
 
     def _status(self) -> dict:
-        try:
-            return json.loads((self.plan.out_dir / "status.json").read_text())
-        except (OSError, ValueError):
-            return {}
+        return read_status(self.plan.out_dir)
 
     def _frames_done(self) -> list[dict]:
         return read_frame_records(self.plan.out_dir / FRAME_LOG)
@@ -231,10 +228,7 @@ class SwarmLauncher:
         """Once no child runs: `status.json` says `failed` with `reason` unless the leader
         already wrote `done` or `failed` (`override`: the launcher stopped the mission, and its
         reason is the cause; the leader's would only say that it was stopped)."""
-        status = self._status()
-        if status.get("state") == "done" or (status.get("state") == "failed" and not override):
-            return
-        write_json_atomic(self.plan.out_dir / "status.json", {**status, "state": "failed", "reason": reason})
+        settle_status(self.plan.out_dir, reason, override=override)
 
     def summary(self) -> dict:
         """The leader's summary.json: it holds every follower's counters, which the leader asked
