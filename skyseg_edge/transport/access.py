@@ -24,6 +24,8 @@ The table (`ACCESS_TABLE`): one row per message kind and role. `{swarm}` is the 
     members       follower  query       {swarm}/members            (asked before it flies: claim)
     holder        any       reply       {swarm}/holder/{role}/{id} (when it announced itself)
     holder        any       query       {swarm}/holder/{role}/{id} (a newer holder of its id?)
+    report        follower  reply       {swarm}/report/{id}        (its counters, at the mission's end)
+    report        leader    query       {swarm}/report/*           (every follower's counters)
 
 A new message kind adds its rows here and nothing else: for a query, `query` for the asking
 role and `reply` for the answering one.
@@ -96,6 +98,8 @@ ACCESS_TABLE: tuple[Grant, ...] = (
     Grant(keys.MEMBERS, keys.FOLLOWER, QUERY, ("{swarm}/members",)),
     Grant(keys.HOLDER, ANY_ROLE, REPLY, ("{swarm}/holder/{role}/{id}",)),
     Grant(keys.HOLDER, ANY_ROLE, QUERY, ("{swarm}/holder/{role}/{id}",)),
+    Grant(keys.REPORT, keys.FOLLOWER, REPLY, ("{swarm}/report/{id}",)),
+    Grant(keys.REPORT, keys.LEADER, QUERY, ("{swarm}/report/*",)),
 )
 
 #: Zenoh's message names that an action of a peer's row allows, per flow (module docstring).
