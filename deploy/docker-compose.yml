@@ -14,7 +14,8 @@
 # each SKYSEG_ZENOH_LISTEN, and the router's address in deploy/zenoh/*.json5.
 #
 # Every mission option (--dataset, --corruption, --grid, ...) must be the same in the leader's
-# and the followers' commands.
+# and the followers' commands: they all read deploy/mission.toml (`--config`), where the mission
+# is stated once; a service's own command line wins over the file.
 #
 # Mutual TLS on every link, each node held to its role's keys (docs/security.md). Issue the
 # swarm's identities into deploy/certs first, every node's certificate naming its address:
@@ -51,6 +52,7 @@ x-uav: &uav
   volumes:
     - ./zenoh:/etc/skyseg/zenoh:ro
     - ./certs:/etc/skyseg/certs:ro
+    - ./mission.toml:/etc/skyseg/mission.toml:ro
     - results:/results
 
 services:
@@ -81,7 +83,7 @@ services:
         condition: service_healthy
       follower-3:
         condition: service_healthy
-    command: ["leader", "--followers", "3", "--frames", "20", "--out", "/results/mission", "--quiet"]
+    command: ["leader", "--config", "/etc/skyseg/mission.toml", "--out", "/results/mission", "--quiet"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
       SKYSEG_ZENOH_LISTEN: tls/10.77.0.11:7447
@@ -92,7 +94,8 @@ services:
 
   follower-1:
     <<: *uav
-    command: ["follower", "--id", "1", "--report", "/results/mission/follower-1.json"]
+    command: ["follower", "--config", "/etc/skyseg/mission.toml", "--id", "1", "--report",
+              "/results/mission/follower-1.json"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
       SKYSEG_ZENOH_LISTEN: tls/10.77.0.21:7447
@@ -103,7 +106,8 @@ services:
 
   follower-2:
     <<: *uav
-    command: ["follower", "--id", "2", "--report", "/results/mission/follower-2.json"]
+    command: ["follower", "--config", "/etc/skyseg/mission.toml", "--id", "2", "--report",
+              "/results/mission/follower-2.json"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
       SKYSEG_ZENOH_LISTEN: tls/10.77.0.22:7447
@@ -114,7 +118,8 @@ services:
 
   follower-3:
     <<: *uav
-    command: ["follower", "--id", "3", "--report", "/results/mission/follower-3.json"]
+    command: ["follower", "--config", "/etc/skyseg/mission.toml", "--id", "3", "--report",
+              "/results/mission/follower-3.json"]
     environment:
       SKYSEG_ZENOH_CONFIG: /etc/skyseg/zenoh/peer.json5
       SKYSEG_ZENOH_LISTEN: tls/10.77.0.23:7447

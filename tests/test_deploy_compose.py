@@ -16,6 +16,7 @@ import pytest
 
 from skyseg_edge import health
 from skyseg_edge.cli import build_parser
+from skyseg_edge.mission_file import parse_with_mission_file
 from skyseg_edge.netns import runner, traffic
 from skyseg_edge.netns.compose import ComposeError, host_value, read_compose, split_image
 from skyseg_edge.netns.network import LinkCounters
@@ -55,11 +56,16 @@ def test_router_image_is_the_release_of_the_installed_eclipse_zenoh(compose):
     assert "eclipse-zenoh>=1.10,<1.11" in (ROOT / "pyproject.toml").read_text()
 
 
-def test_every_service_command_is_accepted_by_its_parser(compose):
+def parsed_command(service, tmp_path):
+    """The service's command parsed as its node would, over the mission file it mounts."""
+    return parse_with_mission_file(build_parser(), [host_value(part, service, tmp_path) for part in service.command])
+
+
+def test_every_service_command_is_accepted_by_its_parser(compose, tmp_path):
     parser = build_parser()
     commands = {}
     for service in node_services(compose):
-        args = parser.parse_args(list(service.command))
+        args = parsed_command(service, tmp_path)
         commands[service.name] = args
         assert service.repository == "skyseg-edge"
     assert parser.parse_args(["router", *compose.service("router").command]).command == "router"
@@ -71,7 +77,7 @@ def test_every_service_command_is_accepted_by_its_parser(compose):
     assert commands["leader"].followers == len(followers)
     results = [args.out for args in commands.values() if args.command == "leader"]
     results += [str(Path(args.report).parent) for args in followers.values()]
-    assert set(results) == {"/results/mission"}
+    assert set(results) == {str(tmp_path / "results" / "mission")}, "one folder of the results volume"
 
 
 def test_runner_checks_every_command_with_the_cli(compose, tmp_path):
@@ -423,6 +429,15 @@ def test_dockerfile_user_health_timing_default_command_and_checkpoint_check():
     assert "shipped checkpoints missing" in dockerfile and "(w['leader'], w['follower'])" in dockerfile
 
 
-def test_the_compose_leader_waits_120_s_for_its_followers_and_flies_20_frames(compose):
-    args = build_parser().parse_args(list(compose.service("leader").command))
+def test_the_compose_leader_waits_120_s_for_its_followers_and_flies_20_frames(compose, tmp_path):
+    args = parsed_command(compose.service("leader"), tmp_path)
     assert (args.wait_s, args.frames, args.followers) == (120.0, 20, 3)
+
+
+def test_every_uav_reads_the_one_mission_file_and_states_no_mission_option_itself(compose, tmp_path):
+    mission = str(Path(__file__).resolve().parents[1] / "deploy" / "mission.toml")
+    for service in node_services(compose):
+        args = parsed_command(service, tmp_path)
+        assert args.config == mission, service.name
+        assert (args.followers, args.dataset, args.corruption) == (3, "synthetic", "clean"), service.name
+        assert not {"--followers", "--dataset", "--corruption", "--grid"} & set(service.command), service.name

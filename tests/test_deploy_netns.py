@@ -60,10 +60,11 @@ def weights(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def compose_file(tmp_path_factory) -> Path:
-    """A copy of deploy/ (compose file and Zenoh files) with the swarm's identities in its
+    """A copy of deploy/ (compose file, mission file and Zenoh files) with the swarm's identities in its
     certs/, each naming its service's compose address, as the compose file's header says."""
     deploy = tmp_path_factory.mktemp("deploy")
     shutil.copy(COMPOSE, deploy / COMPOSE.name)
+    shutil.copy(COMPOSE.parent / "mission.toml", deploy / "mission.toml")
     shutil.copytree(COMPOSE.parent / "zenoh", deploy / "zenoh")
     hosts = {service.name: [str(service.address)] for service in read_compose(COMPOSE).services}
     issue_swarm(deploy / "certs", swarm="skyseg", followers=3, hosts=hosts)
@@ -210,6 +211,7 @@ def test_a_second_up_in_the_same_run_folder_is_refused(tmp_path):
 def test_a_missing_certificate_folder_is_reported_before_anything_is_made(tmp_path):
     (tmp_path / "deploy").mkdir()
     shutil.copy(COMPOSE, tmp_path / "deploy" / COMPOSE.name)
+    shutil.copy(COMPOSE.parent / "mission.toml", tmp_path / "deploy" / "mission.toml")
     shutil.copytree(COMPOSE.parent / "zenoh", tmp_path / "deploy" / "zenoh")
     completed = subprocess.run(skyseg("deploy", "netns", "up", "-f", str(tmp_path / "deploy" / COMPOSE.name),
                                       "--run-dir", str(tmp_path / "run")), capture_output=True, text=True, timeout=60)
@@ -274,7 +276,9 @@ def test_a_namespace_without_a_certificate_gets_nothing(tmp_path, weights, compo
 
 def test_a_bad_compose_file_is_reported_before_anything_is_made(tmp_path):
     bad = tmp_path / "compose.yml"
-    bad.write_text(COMPOSE.read_text().replace('"--frames", "20"', '"--frames", "twenty"'))
+    leader = '"--out", "/results/mission", "--quiet"]'
+    assert leader in COMPOSE.read_text()
+    bad.write_text(COMPOSE.read_text().replace(leader, leader[:-1] + ', "--frames", "twenty"]'))
     completed = subprocess.run(skyseg("deploy", "netns", "up", "-f", str(bad), "--run-dir", str(tmp_path / "run")),
                                capture_output=True, text=True, timeout=60)
     assert completed.returncode == 2

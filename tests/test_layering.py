@@ -43,7 +43,7 @@ ALLOWED: dict[str, set[str]] = {
     "nodes": {"adapt", "arguments", "atomic", "certs", "config", "data", "emulation", "metrics", "models", "pipeline",
               "progress", "protocol", "recording", "live", "status", "transport", "world"},
     "status": {"atomic"},
-    "netns": {"atomic", "emulation", "status"},
+    "netns": {"atomic", "emulation", "mission_file", "status"},
     "health": {"transport"},
     "image": set(),
     "commands": {"arguments", "config", "data", "emulation", "evaluation", "models", "netns", "nodes", "pipeline",

@@ -48,6 +48,7 @@ from skyseg_edge.netns.compose import ComposeFile, Service, host_value, read_com
 from skyseg_edge.netns.namespaces import list_namespaces, netns_unavailable_reason
 from skyseg_edge.netns.network import Member, SwarmNetwork
 from skyseg_edge.emulation.link import parse_link_profile
+from skyseg_edge.mission_file import parse_with_mission_file
 from skyseg_edge.status import settle_status
 
 NAMESPACE_PREFIX = "skd-"
@@ -98,11 +99,12 @@ def _rate_bit_s(service: str, text: str) -> int:
 
 
 def _parse_strictly(parser: argparse.ArgumentParser, arguments: list[str], service: str) -> argparse.Namespace:
-    """`arguments` parsed by `parser`; DeployError with argparse's message if it rejects them."""
+    """`arguments` parsed by `parser` over the mission file they name (`--config`); DeployError
+    with argparse's message if it rejects them."""
     stderr = io.StringIO()
     try:
         with contextlib.redirect_stderr(stderr):
-            return parser.parse_args(arguments)
+            return parse_with_mission_file(parser, arguments)
     except SystemExit:
         message = stderr.getvalue().strip().splitlines()
         raise DeployError(f"service {service}: command {shlex.join(arguments)!r} is rejected: "
