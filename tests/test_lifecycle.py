@@ -55,8 +55,12 @@ def test_a_tail_of_the_log_reads_each_whole_record_once(tmp_path):
         file.write('not json\n')
     with pytest.raises(ValueError, match="line 4 is not a JSON record"):
         tail.read_new()
-    path.write_text('{"frame": 9}\n')  # rewritten shorter: read again from the start
-    assert tail.read_new() == [{"frame": 9}]
+    path.write_text('{"frame": 0}\n')  # rewritten shorter: read again from the start
+    assert tail.read_new() == []
+    replaced = tmp_path / "frames.jsonl.new"  # replaced (a rename: another inode), longer lines
+    replaced.write_text("".join(f'{{"frame": {i}, "bytes": {{"x": 1}}}}\n' for i in range(4)))
+    replaced.replace(path)
+    assert tail.read_new() == [{"frame": i, "bytes": {"x": 1}} for i in (1, 2, 3)], "each record once"
 
 
 def test_a_torn_last_line_is_trimmed_once_nobody_writes(tmp_path):

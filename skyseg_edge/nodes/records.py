@@ -258,19 +258,23 @@ class FrameLogTail:
     the records of the whole lines (ending with a newline) added since its last call. An
     unfinished last line is a record being written and waits for the next call; a whole line
     that is not JSON raises ValueError (the log is append-only with whole lines, so that is a
-    damaged file, not a write in progress); a file shorter than what was read (rewritten) is
-    read again from its start."""
+    damaged file, not a write in progress). A log replaced under the reader (the leader rewrites
+    it with the followers' bytes at the end: another inode) or cut shorter is read again from
+    its start, and only its records past those already returned come back."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self._offset = 0
         self._lines = 0
+        self._inode: int | None = None
 
     def read_new(self) -> list[dict]:
         try:
             with open(self.path, "rb") as file:
-                if os.fstat(file.fileno()).st_size < self._offset:
-                    self._offset = self._lines = 0
+                status = os.fstat(file.fileno())
+                already = 0
+                if status.st_ino != self._inode or status.st_size < self._offset:
+                    already, self._offset, self._lines, self._inode = self._lines, 0, 0, status.st_ino
                 file.seek(self._offset)
                 data = file.read()
         except FileNotFoundError:
@@ -279,14 +283,14 @@ class FrameLogTail:
         if not newline:
             return []
         records = []
-        for line in whole.split(b"\n"):
-            self._lines += 1
+        for number, line in enumerate(whole.split(b"\n"), start=self._lines + 1):
             try:
                 records.append(json.loads(line))
             except ValueError:
-                raise ValueError(f"{self.path}: line {self._lines} is not a JSON record") from None
+                raise ValueError(f"{self.path}: line {number} is not a JSON record") from None
+        self._lines += len(records)
         self._offset += len(whole) + 1
-        return records
+        return records[already:]
 
 
 def read_frame_records(path: Path) -> list[dict]:
