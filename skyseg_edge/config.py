@@ -20,6 +20,13 @@ from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, SELE
 
 DEFAULT_SWARM = "skyseg"
 
+#: How a follower combines its BN statistics with its peers' (`adapt.bn.aggregate_statistics`).
+BN_AGGREGATIONS = ("mean", "median")
+#: The paper's rule, the plain mean over the follower and its peers: the paper-reproduction tables.
+PAPER_BN_AGGREGATION = "mean"
+#: The missions' rule: the median bounds what one faulty peer can do (docs/algorithms.md).
+DEFAULT_BN_AGGREGATION = "median"
+
 
 def parse_grid(text: str) -> tuple[int, int]:
     """'ROWSxCOLS' -> (rows, cols)."""
@@ -60,6 +67,7 @@ class MissionConfig:
     stage_weights: tuple[float, ...] = PAPER_STAGE_WEIGHTS
     fusion: str = "probability"
     adapt: bool = True
+    bn_aggregation: str = DEFAULT_BN_AGGREGATION
     leader_weights: str = ""
     follower_weights: str = ""
     swarm: str = DEFAULT_SWARM
@@ -119,6 +127,9 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--adapt", dest="adapt", action="store_true", default=d.adapt,
                        help="LN adaptation on the leader, cross-device BN adaptation on followers (default)")
     group.add_argument("--no-adapt", dest="adapt", action="store_false", help="no test-time adaptation")
+    group.add_argument("--bn-aggregation", default=d.bn_aggregation, choices=BN_AGGREGATIONS,
+                       help="how a follower combines its BN statistics with its peers': the coordinate-wise "
+                            f"median, or {PAPER_BN_AGGREGATION} (the paper's) (default: %(default)s)")
     group.add_argument("--leader-weights", default=d.leader_weights, help="leader checkpoint (default: the shipped one)")
     group.add_argument("--follower-weights", default=d.follower_weights, help="follower checkpoint (default: the shipped one)")
     group.add_argument("--swarm", default=d.swarm, help="swarm name, the root of every key (default: %(default)s)")

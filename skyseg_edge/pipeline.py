@@ -38,7 +38,7 @@ from skyseg_edge.adapt import (
     adapt_layer_norms,
 )
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA
-from skyseg_edge.config import MissionConfig
+from skyseg_edge.config import DEFAULT_BN_AGGREGATION, MissionConfig
 from skyseg_edge.data import Box
 from skyseg_edge.fusion import FusedMap, Refinement, fuse_refinements
 from skyseg_edge.models import Checkpoint, SegmentationOutput, family, image_to_tensor
@@ -227,18 +227,18 @@ class FollowerModel:
     """A follower's segmentation model with its adaptation.
 
     DeepLabv3+ adapts with cross-device robust BN (peers' statistics enter through
-    `follower_step(peers=...)`); a SegFormer follower (the paper's Seg_* variants) adapts its
-    LayerNorms locally.
+    `follower_step(peers=...)`, combined with its own by `bn_aggregation`, `config.BN_AGGREGATIONS`);
+    a SegFormer follower (the paper's Seg_* variants) adapts its LayerNorms locally.
     """
 
     def __init__(self, checkpoint: Checkpoint, *, adapt: bool = True, alpha: float = DEFAULT_ALPHA,
-                 device: str | torch.device = "cpu"):
+                 bn_aggregation: str = DEFAULT_BN_AGGREGATION, device: str | torch.device = "cpu"):
         self.checkpoint = checkpoint
         self.model = checkpoint.model.eval()
         self.bn: CrossDeviceBnAdaptation | None = None
         self.ln: LnAdaptation | None = None
         if adapt and family(checkpoint.model_name) == "deeplab":
-            self.bn = adapt_batch_norms(self.model, checkpoint.norm_stats, alpha)
+            self.bn = adapt_batch_norms(self.model, checkpoint.norm_stats, alpha, bn_aggregation)
         elif adapt:
             self.ln = adapt_layer_norms(self.model, checkpoint.norm_stats, alpha)
         self.device = torch.device(device)
@@ -290,11 +290,16 @@ class FollowerTeam:
 
     `refine` steps each assigned follower with its peers' statistics of earlier frames, then
     shares every participant's statistics of this frame with every other participant.
+
+    tamper: {follower id: what it shares in place of its statistics} for a faulty follower (the
+    evaluator's byzantine runs); its own adaptation and refinement stay its own.
     """
 
-    def __init__(self, followers: Mapping[int, FollowerModel], *, max_age_frames: int = MAX_PEER_AGE_FRAMES):
+    def __init__(self, followers: Mapping[int, FollowerModel], *, max_age_frames: int = MAX_PEER_AGE_FRAMES,
+                 tamper: Mapping[int, Callable[[BnStatistics], BnStatistics]] | None = None):
         self.followers = dict(sorted(followers.items()))
         self.banks = {follower_id: PeerStatsBank(max_age_frames) for follower_id in self.followers}
+        self.tamper = dict(tamper or {})
 
     def refine(self, frame_id: int, images: Mapping[int, np.ndarray]) -> dict[int, FollowerOutput]:
         """images: {follower id: its capture of the cell it was assigned}, in assignment order."""
@@ -305,9 +310,10 @@ class FollowerTeam:
         for sender, output in outputs.items():
             if output.statistics is None:
                 continue
+            shared = self.tamper[sender](output.statistics) if sender in self.tamper else output.statistics
             for receiver in outputs:
                 if receiver != sender:
-                    self.banks[receiver].put(sender, frame_id, output.statistics)
+                    self.banks[receiver].put(sender, frame_id, shared)
         return outputs
 
 

@@ -7,8 +7,10 @@ from skyseg_edge.adapt import (
     PeerStatsBank,
     RobustBatchNorm2d,
     adapt_batch_norms,
+    aggregate_statistics,
     record_bn_statistics,
 )
+from skyseg_edge.adapt.bn import FLOAT16_MAX
 from skyseg_edge.models import IMAGE_POOLING_BN, bn_layout, create
 
 SIZE = (64, 96)
@@ -62,10 +64,10 @@ def test_exported_statistics_are_the_papers_payload(source_stats):
     assert np.allclose(stats.means[: first.num_features], first.local_mean.numpy(), rtol=1e-3, atol=1e-3)
 
 
-def test_three_followers_exchanging_statistics_end_with_the_formula(source_stats):
+def test_three_followers_exchanging_statistics_end_with_the_papers_formula(source_stats):
     alpha = 0.05
     models = [follower_model() for _ in range(3)]
-    adaptations = [adapt_batch_norms(m, source_stats, alpha) for m in models]
+    adaptations = [adapt_batch_norms(m, source_stats, alpha, aggregation="mean") for m in models]
     banks = [PeerStatsBank() for _ in models]
     expected = [[layer.running_mean.clone() for layer in a.layers] for a in adaptations]
     expected_var = [[layer.running_var.clone() for layer in a.layers] for a in adaptations]
@@ -102,6 +104,64 @@ def test_three_followers_exchanging_statistics_end_with_the_formula(source_stats
     spread_shared = (adaptations[2].layers[0].running_mean - adaptations[0].layers[0].running_mean).abs().mean()
     spread_alone = (alone_adaptation.layers[0].running_mean - adaptations[0].layers[0].running_mean).abs().mean()
     assert spread_shared < spread_alone
+
+
+def test_the_median_takes_each_channels_middle_value_from_whichever_contribution_holds_it():
+    values = torch.tensor([[1.0, 9.0, 5.0],
+                           [5.0, 1.0, 9.0],
+                           [9.0, 5.0, 1.0]])
+    assert torch.equal(aggregate_statistics(values, "median"), torch.tensor([5.0, 5.0, 5.0]))
+    assert torch.equal(aggregate_statistics(values[[2, 0, 1]], "median"), torch.tensor([5.0, 5.0, 5.0]))
+
+
+def test_the_median_of_an_even_count_is_the_mean_of_the_two_middle_values():
+    two = torch.tensor([[1.0, -4.0], [3.0, 8.0]])
+    assert torch.equal(aggregate_statistics(two, "median"), torch.tensor([2.0, 2.0]))
+    four = torch.tensor([[0.0], [10.0], [2.0], [100.0]])
+    assert torch.equal(aggregate_statistics(four, "median"), torch.tensor([6.0]))
+
+
+def test_the_mean_is_the_papers_plain_mean():
+    values = torch.tensor([[1.0, 2.0], [2.0, 4.0], [6.0, 0.0]])
+    assert torch.allclose(aggregate_statistics(values, "mean"), torch.tensor([3.0, 2.0]))
+    with pytest.raises(ValueError, match="mean, median"):
+        aggregate_statistics(values, "trimmed")
+
+
+def test_one_extreme_contribution_of_three_moves_the_median_only_within_the_honest_ones():
+    honest = torch.tensor([[0.2, -1.0, 3.0], [0.4, -0.5, 2.0]])
+    for extreme in (FLOAT16_MAX, -FLOAT16_MAX):
+        values = torch.cat([honest, torch.full((1, 3), extreme)])
+        median = aggregate_statistics(values, "median")
+        assert torch.all(median >= honest.min(0).values) and torch.all(median <= honest.max(0).values)
+        assert aggregate_statistics(values, "mean").abs().min() > FLOAT16_MAX / 4
+
+
+def one_layer(aggregation, alpha=0.5):
+    torch.manual_seed(3)
+    batch_norm = torch.nn.BatchNorm2d(2).eval()
+    return RobustBatchNorm2d(batch_norm, torch.zeros(2), torch.ones(2), alpha=alpha, aggregation=aggregation)
+
+
+def test_a_layer_takes_the_median_of_its_local_statistics_and_its_peers_means_and_variances_apart():
+    layer = one_layer("median")
+    x = torch.tensor([[[[1.0, 3.0]], [[10.0, 10.0]]]])  # local: means (2, 10), variances (1, 0)
+    layer.peer_statistics = [(torch.tensor([4.0, FLOAT16_MAX]), torch.tensor([FLOAT16_MAX, 2.0])),
+                             (torch.tensor([-FLOAT16_MAX, 12.0]), torch.tensor([0.5, 8.0]))]
+    with torch.inference_mode():
+        layer(x)
+    # Per channel, the middle of (local, peer 1, peer 2); the means' and the variances' middle
+    # come from different contributions. Running = 0.5 * source + 0.5 * median.
+    assert torch.allclose(layer.running_mean, 0.5 * torch.tensor([0.0, 0.0]) + 0.5 * torch.tensor([2.0, 12.0]))
+    assert torch.allclose(layer.running_var, 0.5 * torch.tensor([1.0, 1.0]) + 0.5 * torch.tensor([1.0, 2.0]))
+
+
+def test_the_aggregation_is_a_choice_of_the_adaptation(source_stats):
+    for rule in ("mean", "median"):
+        adaptation = adapt_batch_norms(follower_model(), source_stats, aggregation=rule)
+        assert {layer.aggregation for layer in adaptation.layers} == {rule}
+    with pytest.raises(ValueError, match="unknown BN aggregation"):
+        one_layer("trimmed")
 
 
 def test_while_running_equals_source_statistics_the_layers_are_the_trained_ones(source_stats):
@@ -177,3 +237,19 @@ def test_bank_age_is_configurable():
     bank.put(1, 2, statistics(2))
     assert [p for p, _ in bank.for_frame(5)] == [1]
     assert bank.for_frame(6) == []
+
+
+def test_the_mission_option_names_the_rule_travels_to_every_node_and_defaults_to_the_median():
+    import argparse
+
+    from skyseg_edge.config import DEFAULT_BN_AGGREGATION, MissionConfig, add_mission_arguments, mission_config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_mission_arguments(parser)
+    assert mission_config_from_args(parser.parse_args([])).bn_aggregation == DEFAULT_BN_AGGREGATION == "median"
+    config = mission_config_from_args(parser.parse_args(["--bn-aggregation", "mean"]))
+    assert config.bn_aggregation == "mean"
+    assert mission_config_from_args(parser.parse_args(config.to_args())) == config
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--bn-aggregation", "trimmed"])
+    assert MissionConfig().bn_aggregation == "median"

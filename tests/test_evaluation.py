@@ -13,10 +13,12 @@ import torch
 from skyseg_edge.adapt import record_ln_statistics
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import FLOODNET_CLASSES
-from skyseg_edge.evaluation.matrix import REPLACEMENT, PROBABILITY, SEGFORMER_ROLE, SwarmRun
+from skyseg_edge.evaluation import EvaluationSettings, build_tables, evaluate
+from skyseg_edge.evaluation.matrix import BYZANTINE_TABLE, REPLACEMENT, PROBABILITY, SEGFORMER_ROLE, SwarmRun, Table
+from skyseg_edge.evaluation.tables import DROP_FUSED, DROP_HONEST_FOLLOWERS
 from skyseg_edge.evaluation.runs import WeatherStream
 from reference_swarm import InProcessSwarm
-from skyseg_edge.models import create, load_checkpoint, save_checkpoint
+from skyseg_edge.models import DEFAULT_WEIGHTS, create, load_checkpoint, save_checkpoint
 from skyseg_edge.pipeline import FollowerModel, LeaderModel, SelectionConfig
 from skyseg_edge.world import Weather, World
 from swarm_support import random_weights
@@ -70,7 +72,8 @@ def test_shared_runs_equal_in_process_swarm_frame_for_frame(weights):
             reference = InProcessSwarm(
                 World(weather=weather),
                 LeaderModel(load_checkpoint(weights["leader"]), adapt=run.adapt),
-                {i: FollowerModel(load_checkpoint(weights[run.follower_role]), adapt=run.adapt)
+                {i: FollowerModel(load_checkpoint(weights[run.follower_role]), adapt=run.adapt,
+                                  bn_aggregation=run.bn_aggregation)
                  for i in range(1, run.followers + 1)},
                 config,
             )
@@ -85,6 +88,26 @@ def test_shared_runs_equal_in_process_swarm_frame_for_frame(weights):
                                                   err_msg=where)
                 else:
                     np.testing.assert_array_equal(ours.leader.coarse_labels, expected.fused.labels, err_msg=where)
+
+
+#: Frames of the byzantine check: peers' statistics of frame 0 are used in frame 1.
+BYZANTINE_FRAMES = 2
+
+
+def test_the_median_holds_against_a_follower_sharing_extreme_statistics():
+    """The byzantine table's extreme-value rows on two clean frames with the shipped checkpoints:
+    with the median the fused map and followers 1-2 lose at most a point; with the mean they do not."""
+    rows = tuple(r for r in BYZANTINE_TABLE.rows if r.run.byzantine in ("", "extreme"))
+    table = Table("byzantine", BYZANTINE_TABLE.title, rows)
+    checkpoints = {role: load_checkpoint(DEFAULT_WEIGHTS[role]) for role in ("leader", "follower")}
+    settings = EvaluationSettings(frames=BYZANTINE_FRAMES, weathers=("clean",))
+    evaluation = evaluate(settings, checkpoints, (table,), show_progress=False)
+    built = build_tables((table,), evaluation.results, model_names=evaluation.model_names, setup=evaluation.setup,
+                         log=evaluation.log)
+    scores = {row["method"]: row for row in built["byzantine"]}
+    defended, undefended = scores["extreme, median"], scores["extreme, mean"]
+    assert defended[DROP_FUSED] <= 1.0 and defended[DROP_HONEST_FOLLOWERS] <= 1.0, defended
+    assert undefended[DROP_FUSED] > 5.0 and undefended[DROP_HONEST_FOLLOWERS] > 5.0, undefended
 
 
 @pytest.fixture(scope="module")
@@ -153,8 +176,9 @@ def test_quick_eval_prints_markdown_and_writes_the_figure(quick_run):
     assert figure.is_file() and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_the_token_score_comparison_refuses_the_test_split():
-    completed = subprocess.run([sys.executable, "-m", "skyseg_edge", "eval", "--token-scores", "--split", "test"],
+@pytest.mark.parametrize("comparison", ["--token-scores", "--bn-aggregations"])
+def test_the_comparisons_behind_a_default_refuse_the_test_split(comparison):
+    completed = subprocess.run([sys.executable, "-m", "skyseg_edge", "eval", comparison, "--split", "test"],
                                capture_output=True, text=True, timeout=120)
     assert completed.returncode != 0
     assert "validation split" in completed.stderr and "Traceback" not in completed.stderr

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from skyseg_edge.data import CameraSetup
+from skyseg_edge.evaluation.byzantine import ATTACKS, byzantine_statistics
 from skyseg_edge.evaluation.figure import bar_panel, table_panel, write_figure
 from skyseg_edge.evaluation.matrix import (
     LEADER_ONLY,
@@ -194,3 +195,21 @@ def test_each_frame_and_weather_costs_the_forward_passes_docs_evaluation_counts(
     assert len({leader_stream_key(run) for run in swarm_runs}) == 3
     assert sorted(run.role for run in runs if isinstance(run, SingleUavRun)) == ["follower", "follower-segformer"]
     assert 3 + sum(follower_passes.values()) + 2 == 24  # the "x 24" of the page's sizes table
+
+
+def test_a_byzantine_follower_shares_valid_payloads_wrong_in_three_ways():
+    from skyseg_edge.pipeline import BnStatistics
+
+    measured = [BnStatistics(np.array([0.5, -2.0], np.float16), np.array([1.0, 3.0], np.float16), "f")
+                for _ in range(2)]
+    measured[1] = BnStatistics(np.array([0.7, -1.0], np.float16), np.array([2.0, 4.0], np.float16), "f")
+    extreme = byzantine_statistics("extreme")(measured[0])
+    assert np.all(np.isfinite(extreme.means)) and extreme.means.dtype == np.float16
+    assert np.all(extreme.means == np.finfo(np.float16).max) and np.all(extreme.variances == np.finfo(np.float16).max)
+    flipped = byzantine_statistics("sign-flip")(measured[0])
+    assert np.array_equal(flipped.means, -measured[0].means) and np.array_equal(flipped.variances, measured[0].variances)
+    stale = byzantine_statistics("stale")
+    assert all(stale(m) is measured[0] for m in measured), "the first statistics, every frame"
+    assert all(byzantine_statistics(a)(measured[0]).fingerprint == "f" for a in ATTACKS)
+    with pytest.raises(ValueError, match="extreme, sign-flip, stale"):
+        byzantine_statistics("noise")

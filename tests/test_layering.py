@@ -25,7 +25,7 @@ ALLOWED: dict[str, set[str]] = {
     "data": {"atomic"},
     "metrics": {"data"},
     "models": {"atomic", "data"},
-    "adapt": {"models", "protocol"},
+    "adapt": {"config", "models", "protocol"},
     "selection": {"data"},
     "fusion": set(),
     "emulation": {"arguments", "models", "protocol", "data", "atomic"},

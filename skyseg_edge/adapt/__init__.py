@@ -11,6 +11,7 @@ from skyseg_edge.adapt.bn import (
     PeerStatsBank,
     RobustBatchNorm2d,
     adapt_batch_norms,
+    aggregate_statistics,
     record_bn_statistics,
 )
 from skyseg_edge.adapt.ln import (
@@ -31,6 +32,7 @@ __all__ = [
     "RobustBatchNorm2d",
     "adapt_batch_norms",
     "adapt_layer_norms",
+    "aggregate_statistics",
     "record_bn_statistics",
     "record_ln_statistics",
 ]

@@ -4,9 +4,16 @@ Each follower adapts with batch size 1. Per BN layer and channel it takes the lo
 and variance over H x W of its input, averages them with the latest statistics received from its
 peers (the memory bank), and folds that into its running statistics (RoTTA's robust-BN rule):
 
-    running = (1 - alpha) * running + alpha * mean(local, peer_1, ..., peer_m)
+    running = (1 - alpha) * running + alpha * aggregate(local, peer_1, ..., peer_m)
 
-and normalises the input with the updated running statistics. The running statistics start
+and normalises the input with the updated running statistics. `aggregate` is the paper's plain
+mean (`mean`) or the coordinate-wise median (`median`, `aggregate_statistics`): per channel, the
+middle value of the n contributions (the mean of the two middle ones when n is even), taken for
+the means and the variances separately. One peer whose statistics are wrong, however far, moves a
+median of three or more contributions at most to the next honest value; a mean of n it moves by
+1/n of its error. With two contributions the median is their mean: one faulty peer of two
+cannot be outvoted. Its cost on honest data and its effect under a byzantine follower are
+measured in docs/algorithms.md and docs/evaluation.md. The running statistics start
 from the source statistics recorded on training data (per-image statistics, as the test stream
 measures them).
 
@@ -45,11 +52,29 @@ from torch.nn import functional as F
 
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA, record_source_statistics, spatial_channel_stats
 from skyseg_edge.adapt.swap import replace_module
+from skyseg_edge.config import BN_AGGREGATIONS, DEFAULT_BN_AGGREGATION
 from skyseg_edge.models import BnLayout, bn_layout
 from skyseg_edge.protocol import BnStats
 
 #: Largest finite float16; statistics beyond it cannot travel in the fp16 payload.
 FLOAT16_MAX = float(np.finfo(np.float16).max)
+
+
+def aggregate_statistics(values: torch.Tensor, rule: str) -> torch.Tensor:
+    """Combine n contributions of per-channel statistics, values (n, C), into (C,).
+
+    mean: their mean. median: per channel, the middle value; for even n the mean of the two
+    middle ones (so two contributions give their mean, where `torch.median` would take the lower).
+    """
+    if rule == "mean":
+        return values.mean(dim=0)
+    if rule == "median":
+        ordered = values.sort(dim=0).values
+        middle = values.shape[0] // 2
+        if values.shape[0] % 2:
+            return ordered[middle]
+        return (ordered[middle - 1] + ordered[middle]) / 2
+    raise ValueError(f"unknown BN aggregation {rule!r}; choose one of {', '.join(BN_AGGREGATIONS)}")
 
 
 @dataclass(frozen=True)
@@ -81,17 +106,21 @@ class RobustBatchNorm2d(nn.BatchNorm2d):
     """BatchNorm2d for batch size 1 at test time with cross-device averaging.
 
     Shares the parameters of the layer it replaces; `running_mean` / `running_var` hold the
-    adapted statistics. Set `peer_statistics` before a forward to include peers in the update.
+    adapted statistics. Set `peer_statistics` before a forward to include peers in the update;
+    `aggregation` (one of `BN_AGGREGATIONS`) says how they are combined with the local ones.
     """
 
     def __init__(self, batch_norm: nn.BatchNorm2d, source_mean: torch.Tensor, source_var: torch.Tensor,
-                 alpha: float = DEFAULT_ALPHA):
+                 alpha: float = DEFAULT_ALPHA, aggregation: str = DEFAULT_BN_AGGREGATION):
         super().__init__(batch_norm.num_features, eps=batch_norm.eps, affine=batch_norm.affine,
                          track_running_stats=True)
         if batch_norm.affine:
             self.weight = batch_norm.weight
             self.bias = batch_norm.bias
+        if aggregation not in BN_AGGREGATIONS:
+            raise ValueError(f"unknown BN aggregation {aggregation!r}; choose one of {', '.join(BN_AGGREGATIONS)}")
         self.alpha = alpha
+        self.aggregation = aggregation
         self.adapting = True
         self.register_buffer("source_mean", source_mean.detach().float().clone(), persistent=False)
         self.register_buffer("source_var", source_var.detach().float().clone(), persistent=False)
@@ -114,8 +143,10 @@ class RobustBatchNorm2d(nn.BatchNorm2d):
             self.local_mean, self.local_var = mean, var
             means = torch.stack([mean] + [peer_mean for peer_mean, _ in self.peer_statistics])
             variances = torch.stack([var] + [peer_var for _, peer_var in self.peer_statistics])
-            self.running_mean.mul_(1.0 - self.alpha).add_(means.mean(dim=0), alpha=self.alpha)
-            self.running_var.mul_(1.0 - self.alpha).add_(variances.mean(dim=0), alpha=self.alpha)
+            self.running_mean.mul_(1.0 - self.alpha).add_(aggregate_statistics(means, self.aggregation),
+                                                          alpha=self.alpha)
+            self.running_var.mul_(1.0 - self.alpha).add_(aggregate_statistics(variances, self.aggregation),
+                                                         alpha=self.alpha)
         else:
             self.local_mean, self.local_var = self.running_mean.clone(), self.running_var.clone()
         mean, var = self.normalisation_statistics()
@@ -232,8 +263,10 @@ class PeerStatsBank:
 
 
 def adapt_batch_norms(model: nn.Module, source_stats: Mapping[str, torch.Tensor] | None = None,
-                      alpha: float = DEFAULT_ALPHA) -> CrossDeviceBnAdaptation:
+                      alpha: float = DEFAULT_ALPHA, aggregation: str = DEFAULT_BN_AGGREGATION) -> CrossDeviceBnAdaptation:
     """Swap every BatchNorm2d of `model` for a RobustBatchNorm2d, in place, in layout order.
+
+    aggregation: how each layer combines its local statistics with its peers' (`BN_AGGREGATIONS`).
 
     source_stats: "<name>.mean" / "<name>.var" per layer from `record_bn_statistics`; a layer
     without them (the 1x1 pooling branch) starts from its own trained running statistics.
@@ -245,7 +278,7 @@ def adapt_batch_norms(model: nn.Module, source_stats: Mapping[str, torch.Tensor]
         stats = source_stats or {}
         mean = stats.get(f"{name}.mean", module.running_mean)
         var = stats.get(f"{name}.var", module.running_var)
-        layer = RobustBatchNorm2d(module, mean, var, alpha=alpha)
+        layer = RobustBatchNorm2d(module, mean, var, alpha=alpha, aggregation=aggregation)
         replace_module(model, name, layer)
         layers.append(layer)
     return CrossDeviceBnAdaptation(layers, layout)

@@ -16,11 +16,18 @@ and the claims they should show; writes the JSON document (--json PATH) and a PN
 (`--json -`: the document on standard output in place of the tables, and no PNG).
 `--quick` is a smoke-sized run. `--token-scores` instead compares the per-token attention scores
 at L-F on the validation split (the choice of the default is never made on the test split).
+`--byzantine` instead flies L-3F with follower 3 sharing wrong BN statistics (extreme values,
+sign flips, a stale replay), each with the paper's mean and with the median, beside the honest
+runs: the fused mIoU, followers 1 and 2's own, and each row's drop against the honest run.
+`--bn-aggregations` compares the BN aggregation rules on honest L-3F runs (validation split: it
+chose the default).
 
 Examples:
   skyseg-edge eval
   skyseg-edge eval --quick --json runs/eval-quick/eval.json
   skyseg-edge eval --split val --token-scores
+  skyseg-edge eval --byzantine --frames 8
+  skyseg-edge eval --split val --bn-aggregations
 """
 
 from __future__ import annotations
@@ -40,6 +47,8 @@ QUICK_FRAMES = 3
 QUICK_WEATHERS = ("clean", "fog")
 DEFAULT_JSON = "runs/eval/eval.json"
 DEFAULT_TOKEN_SCORES_JSON = "runs/eval/token-scores.json"
+DEFAULT_BYZANTINE_JSON = "runs/eval/byzantine.json"
+DEFAULT_BN_AGGREGATIONS_JSON = "runs/eval/bn-aggregations.json"
 #: The weight option of each checkpoint role.
 WEIGHT_OPTIONS = {
     "leader": "leader_weights",
@@ -61,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", default="synthetic", help="synthetic[:SEED], sdd:PATH or floodnet:PATH "
                         "(default: %(default)s)")
     parser.add_argument("--split", choices=("val", "test"), default=None,
-                        help="data split (default: test; val with --token-scores)")
+                        help="data split (default: test; val with --token-scores and --bn-aggregations)")
     parser.add_argument("--frames", type=positive_int, default=None,
                         help=f"scenes per weather (default: {DEFAULT_FRAMES}; {QUICK_FRAMES} with --quick)")
     parser.add_argument("--corruptions", type=_weathers, default=None, metavar="LIST",
@@ -73,8 +82,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_json_argument(parser, f"the document, the figure beside it as .png (default: {DEFAULT_JSON})")
     parser.add_argument("--quick", action="store_true",
                         help=f"smoke-sized run: {QUICK_FRAMES} frames, {','.join(QUICK_WEATHERS)}")
-    parser.add_argument("--token-scores", action="store_true",
-                        help="compare the per-token attention scores at L-F instead (validation split)")
+    special = parser.add_mutually_exclusive_group()
+    special.add_argument("--token-scores", action="store_true",
+                         help="compare the per-token attention scores at L-F instead (validation split)")
+    special.add_argument("--byzantine", action="store_true",
+                         help="one byzantine follower at L-3F instead, with the paper's mean and the median")
+    special.add_argument("--bn-aggregations", action="store_true",
+                         help="compare the BN aggregation rules at L-3F instead (validation split)")
     parser.add_argument("--leader-weights", default="", help="leader checkpoint (default: the shipped one)")
     parser.add_argument("--follower-weights", default="", help="DeepLabv3+ follower checkpoint (default: the shipped one)")
     parser.add_argument("--follower-segformer-weights", default="",
@@ -106,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.data import DatasetError
     from skyseg_edge.emulation import set_compute_threads
     from skyseg_edge.evaluation import (
+        BN_AGGREGATION_TABLE,
+        BYZANTINE_TABLE,
         TABLES,
         TOKEN_SCORE_TABLE,
         EvaluationError,
@@ -121,12 +137,16 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.evaluation.report import HEADERS, document, markdown
     from skyseg_edge.evaluation.tables import MEAN, weather_columns
 
-    split = args.split or ("val" if args.token_scores else "test")
-    if args.token_scores and split != "val":
-        raise SystemExit("error: --token-scores chooses a default: run it on the validation split (--split val)")
+    chooses_default = args.token_scores or args.bn_aggregations
+    split = args.split or ("val" if chooses_default else "test")
+    if chooses_default and split != "val":
+        option = "--token-scores" if args.token_scores else "--bn-aggregations"
+        raise SystemExit(f"error: {option} chooses a default: run it on the validation split (--split val)")
     if args.threads:
         set_compute_threads(args.threads)
-    tables = (TOKEN_SCORE_TABLE,) if args.token_scores else TABLES
+    special = {"token_scores": TOKEN_SCORE_TABLE, "byzantine": BYZANTINE_TABLE, "bn_aggregations": BN_AGGREGATION_TABLE}
+    chosen = [table for option, table in special.items() if getattr(args, option)]
+    tables = tuple(chosen) or TABLES
     settings = EvaluationSettings(
         dataset=args.dataset,
         split=split,
@@ -144,17 +164,20 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"error: {error}") from None
     rows = build_tables(tables, evaluation.results, model_names=evaluation.model_names, setup=evaluation.setup,
                         log=evaluation.log)
-    found = [] if args.token_scores else claims(rows)
+    found = [] if chosen else claims(rows)
     doc = document(evaluation, rows, found, weights=weights, threads=torch.get_num_threads(), quick=args.quick)
     if args.json == STDOUT:
         write_json_output(STDOUT, doc, allow_nan=False)
         return 0
     print(markdown(evaluation, rows, found))
-    json_path = Path(args.json or (DEFAULT_TOKEN_SCORES_JSON if args.token_scores else DEFAULT_JSON))
+    special_json = {"token_scores": DEFAULT_TOKEN_SCORES_JSON, "byzantine": DEFAULT_BYZANTINE_JSON,
+                    "bn_aggregations": DEFAULT_BN_AGGREGATIONS_JSON}
+    json_path = Path(args.json or next((path for option, path in special_json.items() if getattr(args, option)),
+                                       DEFAULT_JSON))
     write_json_output(str(json_path), doc, allow_nan=False)
     columns = weather_columns(settings.weathers) + ([MEAN] if set(settings.weathers) - {"clean"} else [])
     titles = {table.key: table.title for table in tables}
-    figure_keys = ("token_scores",) if args.token_scores else ("overall", "adaptation")
+    figure_keys = tuple(titles) if chosen else ("overall", "adaptation")
     panels = [table_panel(titles[key], rows[key], columns, HEADERS) for key in figure_keys]
     figure_path = write_figure(json_path.with_suffix(".png"), panels)
     print(f"wrote {json_path} and {figure_path}")

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     with stop_on_signals(stop=stop), open_transport(args, "follower", args.id, radio) as transport:
         context = node_context(args, radio)
         model = FollowerModel(load_weights(context.config.follower_weights, "follower"), adapt=context.config.adapt,
-                              device=args.torch_device)
+                              bn_aggregation=context.config.bn_aggregation, device=args.torch_device)
         transport.limit_payloads(payload_limits(context.world, model.bn.layout.total_channels if model.bn else None))
         node = FollowerNode(args.id, context.world, model, transport, context.clock,
                             config=context.config, peer_wait_ms=args.peer_wait_ms, max_age_frames=args.bn_max_age)

@@ -1,6 +1,7 @@
 """The paper's tables on the synthetic test split: the in-process pipeline over a stream of scenes.
 
 - `matrix`: the run configurations and which table row reads which;
+- `byzantine`: what a faulty follower shares in place of its BN statistics;
 - `runs`: flying the runs over one weather stream, sharing what is provably identical;
 - `evaluate`: every weather, progress, fresh models per (run, weather);
 - `latency`: the TX2 latency column; `tables`: the tables and the claims they should show;
@@ -17,11 +18,23 @@ from skyseg_edge.evaluation.evaluate import (
     load_checkpoints,
     roles_needed,
 )
-from skyseg_edge.evaluation.matrix import TABLES, TOKEN_SCORE_TABLE, Row, SingleUavRun, SwarmRun, Table, runs_of
+from skyseg_edge.evaluation.matrix import (
+    BN_AGGREGATION_TABLE,
+    BYZANTINE_TABLE,
+    TABLES,
+    TOKEN_SCORE_TABLE,
+    Row,
+    SingleUavRun,
+    SwarmRun,
+    Table,
+    runs_of,
+)
 from skyseg_edge.evaluation.runs import WeatherStream
 from skyseg_edge.evaluation.tables import build_tables, claims
 
 __all__ = [
+    "BN_AGGREGATION_TABLE",
+    "BYZANTINE_TABLE",
     "TABLES",
     "TOKEN_SCORE_TABLE",
     "Evaluation",

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from skyseg_edge.config import BN_AGGREGATIONS, PAPER_BN_AGGREGATION
+from skyseg_edge.evaluation.byzantine import ATTACKS
 from skyseg_edge.pipeline import SelectionConfig
 from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, TOKEN_SCORES
 
@@ -39,12 +41,22 @@ class SwarmRun:
     follower_role: the followers' checkpoint role.
     adapt: LN adaptation on the leader and adaptation on the followers (cross-device BN for
     DeepLabv3+, local LN for SegFormer).
+    bn_aggregation: how the followers combine their BN statistics with their peers'; the paper's
+    mean unless a row says otherwise.
+    byzantine: the attack (`byzantine.ATTACKS`) of the last follower on what it shares, "" for none.
     """
 
     followers: int
     follower_role: str = DEEPLAB_ROLE
     selection: SelectionConfig = SelectionConfig()
     adapt: bool = True
+    bn_aggregation: str = PAPER_BN_AGGREGATION
+    byzantine: str = ""
+
+    @property
+    def byzantine_id(self) -> int | None:
+        """The faulty follower's id (the last one), None in an honest run."""
+        return self.followers if self.byzantine else None
 
 
 @dataclass(frozen=True)
@@ -138,6 +150,19 @@ TOKEN_SCORE_TABLE = Table("token_scores", "Per-token attention score at L-F (val
     Row(f"{token_score} (default)" if token_score == DEFAULT_TOKEN_SCORE else token_score,
         l_f(SelectionConfig(token_score=token_score)), PROBABILITY)
     for token_score in TOKEN_SCORES
+))
+
+
+#: The validation-split comparison behind the default BN aggregation, on honest data (not one of the six).
+BN_AGGREGATION_TABLE = Table("bn_aggregation", "BN aggregation at L-3F, honest followers (validation split)", tuple(
+    Row(rule, SwarmRun(followers=3, bn_aggregation=rule), PROBABILITY) for rule in BN_AGGREGATIONS
+))
+
+#: One byzantine follower at L-3F: each attack with the paper's mean and with the median, beside
+#: the honest runs (not one of the six; `skyseg-edge eval --byzantine`).
+BYZANTINE_TABLE = Table("byzantine", "One byzantine follower at L-3F (follower 3 shares wrong BN statistics)", tuple(
+    Row(f"{attack or 'honest'}, {rule}", SwarmRun(followers=3, bn_aggregation=rule, byzantine=attack), PROBABILITY)
+    for attack in ("", *ATTACKS) for rule in BN_AGGREGATIONS
 ))
 
 

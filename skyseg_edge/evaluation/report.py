@@ -20,7 +20,14 @@ import os
 import platform
 
 from skyseg_edge.evaluation.evaluate import Evaluation
-from skyseg_edge.evaluation.tables import MEAN, Claim, weather_columns
+from skyseg_edge.evaluation.tables import (
+    DROP_FUSED,
+    DROP_HONEST_FOLLOWERS,
+    HONEST_FOLLOWERS,
+    MEAN,
+    Claim,
+    weather_columns,
+)
 from skyseg_edge.provenance import git_commit
 
 #: Decimals of the percentages in the report (the paper's tables use two).
@@ -32,7 +39,10 @@ HEADERS = {
     "clean": "Clean", "snow": "Snow", "fog": "Fog", "frost": "Frost", MEAN: "Mean (corrupted)",
     "tx2_latency_ms": "TX2 latency (ms)", "fusion_data_bytes": "Fusion data (B)",
     "bnstats_data_bytes": "BN-stat data (B)",
+    DROP_FUSED: "Drop, fused (points)", DROP_HONEST_FOLLOWERS: "Drop, followers 1-2 (points)",
 }
+HEADERS.update({f"{HONEST_FOLLOWERS}{key}": f"Followers 1-2 {header.lower()}" for key, header in list(HEADERS.items())
+                if key in ("clean", "snow", "fog", "frost", MEAN)})
 BYTE_COLUMNS = ("fusion_data_bytes", "bnstats_data_bytes")
 
 def _rounded(key: str, value):

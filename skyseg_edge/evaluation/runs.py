@@ -27,8 +27,10 @@ import copy
 from collections import defaultdict
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
+from skyseg_edge.evaluation.byzantine import byzantine_statistics
 from skyseg_edge.evaluation.matrix import LEADER_ROLE, Run, SingleUavRun, SwarmRun
 from skyseg_edge.fusion import FusedMap
 from skyseg_edge.metrics import confusion_matrix
@@ -97,9 +99,12 @@ def leader_stream_key(run: SwarmRun) -> tuple[bool, bool]:
     return run.adapt, selector(run.selection.selector).uses_attention
 
 
-def follower_team(checkpoint: Checkpoint, count: int, *, adapt: bool) -> FollowerTeam:
-    """Followers 1..count, each a fresh copy of `checkpoint`."""
-    return FollowerTeam({i: FollowerModel(copy.deepcopy(checkpoint), adapt=adapt) for i in range(1, count + 1)})
+def follower_team(checkpoint: Checkpoint, run: SwarmRun) -> FollowerTeam:
+    """The run's followers 1..n, each a fresh copy of `checkpoint`, its byzantine one tampering."""
+    followers = {i: FollowerModel(copy.deepcopy(checkpoint), adapt=run.adapt, bn_aggregation=run.bn_aggregation)
+                 for i in range(1, run.followers + 1)}
+    tamper = {run.byzantine_id: byzantine_statistics(run.byzantine)} if run.byzantine else None
+    return FollowerTeam(followers, tamper=tamper)
 
 
 @dataclass
@@ -107,12 +112,14 @@ class RunResult:
     """A run's scores over the frames of one weather stream.
 
     confusions: per fusion method (None for runs without refinements), summed over frames.
+    follower_confusions: per follower id, its refinements against the ground truth of their boxes.
     refinements: follower results received; fusion_data_bytes / bnstats_data_bytes: their data
     bytes summed (BN statistics counted once per peer they go to).
     """
 
     num_classes: int
     confusions: dict[str | None, np.ndarray] = field(default_factory=dict)
+    follower_confusions: dict[int, np.ndarray] = field(default_factory=dict)
     frames: int = 0
     refinements: int = 0
     fusion_data_bytes: int = 0
@@ -124,6 +131,16 @@ class RunResult:
             self.confusions[fusion] += matrix
         else:
             self.confusions[fusion] = matrix
+
+    def add_follower(self, follower_id: int, labels: np.ndarray, ground_truth: np.ndarray) -> None:
+        """One refinement, labels (h, w) resized to its box, against the box's ground truth."""
+        if labels.shape != ground_truth.shape:
+            labels = cv2.resize(labels, ground_truth.shape[::-1], interpolation=cv2.INTER_NEAREST)
+        matrix = confusion_matrix(labels, ground_truth, self.num_classes)
+        if follower_id in self.follower_confusions:
+            self.follower_confusions[follower_id] += matrix
+        else:
+            self.follower_confusions[follower_id] = matrix
 
     def add_refinements(self, outputs: dict[int, FollowerOutput]) -> None:
         peers = len(outputs) - 1
@@ -175,6 +192,9 @@ class SwarmRunner:
         frame = refine_and_fuse(frame_id, leader_output, self.team, captures.follower_image,
                                 fused_boxes=captures.fused_boxes, grid=self.grid, methods=self.fusions)
         self.result.add_refinements(frame.followers)
+        for follower_id, output in frame.followers.items():
+            box = captures.fused_boxes[frame.assignment[follower_id].index(self.grid)]
+            self.result.add_follower(follower_id, output.labels, captures.ground_truth[box.y0:box.y1, box.x0:box.x1])
         for method, fused_map in frame.fused.items():
             self.result.add(method, fused_map.labels, captures.ground_truth)
         return SwarmFrame(leader_output, frame.assignment, frame.followers, frame.fused)
@@ -235,8 +255,7 @@ class WeatherStream:
             key = leader_stream_key(run)
             if key not in self.streams:
                 self.streams[key] = LeaderStream(leader, adapt=run.adapt, attention=key[1])
-            team = (follower_team(checkpoints[run.follower_role], run.followers, adapt=run.adapt)
-                    if run.followers else None)
+            team = follower_team(checkpoints[run.follower_role], run) if run.followers else None
             self.swarm_runners[run] = SwarmRunner(run, fusions, team, grid=grid, seed=seed, num_classes=num_classes)
 
     def step(self, frame_id: int) -> dict[Run, SwarmFrame | FollowerOutput]:

@@ -9,6 +9,7 @@ follower sends per frame.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Mapping
@@ -21,6 +22,11 @@ from skyseg_edge.metrics import mean_iou
 from skyseg_edge.world import CLEAN, WEATHERS
 
 MEAN = "mean"
+#: Byzantine table: the honest followers' columns are these prefixes + a weather column (or `MEAN`).
+HONEST_FOLLOWERS = "followers:"
+#: Byzantine table: honest run minus this one, averaged over the weathers run, fused and honest followers.
+DROP_FUSED = "drop_fused"
+DROP_HONEST_FOLLOWERS = "drop_followers"
 
 #: The paper's deltas (SDD-C, Tables "Overall Performance" and "Comparison with and without
 #: Cross-Device TTA"), in mIoU points: SkySeg over the best single-UAV baseline on clean data
@@ -43,9 +49,34 @@ def miou_columns(row: Row, results: Results) -> dict[str, float]:
     """Percent mIoU per weather of `row`, then the corrupted mean."""
     columns = weather_columns(results)
     values = {w: 100.0 * mean_iou(results[w][row.run].confusions[row.fusion]) for w in columns}
+    return _with_mean(values, columns)
+
+
+def _with_mean(values: dict[str, float], columns: list[str]) -> dict[str, float]:
     corrupted = [values[w] for w in columns if w != CLEAN]
     values[MEAN] = sum(corrupted) / len(corrupted) if corrupted else math.nan
     return values
+
+
+def honest_followers_columns(row: Row, results: Results) -> dict[str, float]:
+    """Percent mIoU per weather (then the corrupted mean) of followers 1..n-1 of a byzantine-table
+    row, on their own boxes: all but the follower that is faulty in the attacked runs."""
+    columns = weather_columns(results)
+    honest = range(1, row.run.followers)
+    values = {w: 100.0 * mean_iou(sum(results[w][row.run].follower_confusions[i] for i in honest)) for w in columns}
+    return _with_mean(values, columns)
+
+
+def _byzantine_columns(row: Row, results: Results) -> dict[str, float]:
+    columns = weather_columns(results)
+    fused, followers = miou_columns(row, results), honest_followers_columns(row, results)
+    honest_row = dataclasses.replace(row, run=dataclasses.replace(row.run, byzantine=""))
+    honest_fused, honest_followers = miou_columns(honest_row, results), honest_followers_columns(honest_row, results)
+    return {
+        **{f"{HONEST_FOLLOWERS}{k}": v for k, v in followers.items()},
+        DROP_FUSED: sum(honest_fused[w] - fused[w] for w in columns) / len(columns),
+        DROP_HONEST_FOLLOWERS: sum(honest_followers[w] - followers[w] for w in columns) / len(columns),
+    }
 
 
 def build_table(table: Table, results: Results, *, model_names: Mapping[str, str], setup: CameraSetup,
@@ -62,6 +93,8 @@ def build_table(table: Table, results: Results, *, model_names: Mapping[str, str
             bnstats_bytes = sum(results[w][row.run].bnstats_data_bytes for w in results)
             values["fusion_data_bytes"] = fusion_bytes / refinements
             values["bnstats_data_bytes"] = bnstats_bytes / refinements
+        if table.key == "byzantine":
+            values.update(_byzantine_columns(row, results))
         rows.append(values)
     return rows
 
