@@ -7,6 +7,9 @@ subprocess until killed). Each ATTACK is one of the faults a node once failed on
     tokens    liveliness tokens of followers that do not exist (0 and 1000)
     flood     oversized payloads on the result keys, junk BN statistics from non-members, and
               garbage patch requests, as fast as it can
+    bnstats   BN statistics in follower 3's name to followers 1 and 2 for frames 0..BN_FRAMES - 1,
+              valid in every field (the follower model's layout) but extreme: every mean and
+              variance the largest finite fp16 value, as a faulty follower 3 would share them
 
 usage: python meaning_attacker.py SWARM ENDPOINT ATTACK[,ATTACK...]
 """
@@ -25,6 +28,8 @@ from skyseg_edge.transport import ZenohSettings, keys, loopback_endpoint
 from skyseg_edge.world import mission_world
 
 FAR_FRAME = 40
+#: Frames the extreme BN statistics are sent for: more than the fault tests fly.
+BN_FRAMES = 8
 
 
 def request(world, *, frame_id: int, scene_index: int, box_gps=None) -> PatchRequest:
@@ -52,6 +57,15 @@ def main() -> None:
         tokens = [session.liveliness().declare_token(keys.alive_key(swarm, keys.FOLLOWER, i)) for i in (0, 1000)]
     rng = np.random.default_rng(0)
     far_sent = False
+    extreme = None
+    if "bnstats" in attacks:
+        from skyseg_edge.models import bn_layout, create
+
+        layout = bn_layout(create("deeplabv3plus-mobilenetv2", len(world.class_names)))
+        largest = np.full(layout.total_channels, np.finfo(np.float16).max, np.float16)
+        extreme = [encode(BnStats(frame_id=frame_id, sender_id=3, layout_fingerprint=layout.fingerprint,
+                                  means=largest, variances=largest), swarm=swarm, sender="follower-3")
+                   for frame_id in range(BN_FRAMES)]
     try:
         while True:
             if "requests" in attacks:
@@ -76,6 +90,10 @@ def main() -> None:
                                    variances=np.ones(8, np.float16))
                     for _ in range(50):
                         session.put(keys.bnstats_key(swarm, follower, 7), encode(junk, swarm=swarm, sender="follower-7"))
+            if extreme is not None:
+                for payload in extreme:
+                    for follower in (1, 2):
+                        session.put(keys.bnstats_key(swarm, follower, 3), payload)
             print("sent", flush=True)
             time.sleep(0.2)
     finally:

@@ -1,5 +1,6 @@
 """Faults an outsider or an operator can cause, flown with real processes: messages valid in shape
-but wrong in meaning, members that do not exist, a second process with a live id, floods.
+but wrong in meaning, members that do not exist, a second process with a live id, floods, a
+member sharing extreme BN statistics.
 
 Each mission is a leader and two followers started by hand (as on two UAVs) beside the attacker
 `meaning_attacker.py`; the clean missions of the same seeds are the references.
@@ -36,16 +37,20 @@ def rss_mib(pid: int) -> float:
     return 0.0
 
 
-def fly(out: Path, weights, *, attacks: str = "", adapt: bool = True) -> dict:
-    """A leader and followers 1 and 2 flying FRAMES frames (with the attacker if `attacks`); the
-    summary, the frame records, the follower reports and the leader's peak resident memory."""
+def fly(out: Path, weights, *, attacks: str = "", adapt: bool = True, followers: int = 2,
+        mission: tuple[str, ...] = ()) -> dict:
+    """A leader and followers 1..`followers` (2 unless said) flying FRAMES frames (with the
+    attacker if `attacks`; `mission`: more mission options for every node); the summary, the frame
+    records, the follower reports and the leader's peak resident memory."""
     endpoint = loopback_endpoint(free_loopback_ports(1)[0])
     leader_weights, follower_weights = weights
-    common = ["--followers", "2", "--leader-weights", str(leader_weights), "--follower-weights",
-              str(follower_weights), "--scene-cache", str(out.parent / "scenes"), *([] if adapt else ["--no-adapt"])]
+    ids = range(1, followers + 1)
+    common = ["--followers", str(followers), "--leader-weights", str(leader_weights), "--follower-weights",
+              str(follower_weights), "--scene-cache", str(out.parent / "scenes"), *([] if adapt else ["--no-adapt"]),
+              *mission]
     followers = [start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen", loopback_endpoint(0),
                               "--report", str(out / f"follower-{i}.json"), *common), out / f"follower-{i}.log")
-                 for i in (1, 2)]
+                 for i in ids]
     processes = list(followers)
     if attacks:
         processes.append(start([sys.executable, ATTACKER, "skyseg", endpoint, attacks], out / "attacker.log"))
@@ -67,7 +72,7 @@ def fly(out: Path, weights, *, attacks: str = "", adapt: bool = True) -> dict:
     return {
         "summary": json.loads((out / "summary.json").read_text()),
         "records": frames_written(out),
-        "reports": {i: json.loads((out / f"follower-{i}.json").read_text()) for i in (1, 2)},
+        "reports": {i: json.loads((out / f"follower-{i}.json").read_text()) for i in ids},
         "peak_mib": peak_mib,
     }
 
@@ -128,6 +133,29 @@ def test_a_flood_drops_no_real_message_and_memory_stays_bounded(tmp_path_factory
     assert attacked["peak_mib"] < 1024, attacked["peak_mib"]
     assert abs(summary["miou"] - clean["summary"]["miou"]) <= 0.5
     assert hashes(attacked) == hashes(clean), "no real message was lost, so no frame changed"
+
+
+def test_followers_with_the_median_survive_a_member_sharing_extreme_bn_statistics(tmp_path_factory):
+    """Followers 1 and 2 of an L-3F swarm get follower 3's statistics extreme (the attacker speaks
+    for follower 3, as a faulty follower 3 would): with the median (the default) the mission keeps
+    its mIoU within a point of the honest one; with the paper's mean it loses far more. The
+    shipped checkpoints, so that the mIoU means something."""
+    from skyseg_edge.models import DEFAULT_WEIGHTS
+
+    shipped = (DEFAULT_WEIGHTS["leader"], DEFAULT_WEIGHTS["follower"])
+    honest = fly(tmp_path_factory.mktemp("honest"), shipped, followers=3)
+    defended = fly(tmp_path_factory.mktemp("median"), shipped, followers=3, attacks="bnstats")
+    undefended = fly(tmp_path_factory.mktemp("mean"), shipped, followers=3, attacks="bnstats",
+                     mission=("--bn-aggregation", "mean"))
+    for attacked in (defended, undefended):
+        assert attacked["summary"]["frames_complete"] == FRAMES
+        for i in (1, 2):
+            assert attacked["reports"][i]["received"]["by_type"]["bnstats"]["messages"] > 2 * FRAMES, \
+                "the extreme statistics reached the follower"
+    drop = honest["summary"]["miou"] - defended["summary"]["miou"]
+    drop_without = honest["summary"]["miou"] - undefended["summary"]["miou"]
+    assert drop <= 1.0, (honest["summary"]["miou"], defended["summary"]["miou"])
+    assert drop_without > 5.0, (honest["summary"]["miou"], undefended["summary"]["miou"])
 
 
 def test_a_second_process_with_a_live_id_refuses_to_start(tmp_path, weights):
