@@ -24,8 +24,9 @@ DEFAULT_SWARM = "skyseg"
 BN_AGGREGATIONS = ("mean", "median")
 #: The paper's rule, the plain mean over the follower and its peers: the paper-reproduction tables.
 PAPER_BN_AGGREGATION = "mean"
-#: The missions' rule: the median bounds what one faulty peer can do (docs/algorithms.md).
-DEFAULT_BN_AGGREGATION = "median"
+#: The missions' rule: the paper's. The median, which bounds what one faulty peer can do, is
+#: opt-in: on honest validation data it cost more than 0.2 mIoU points (docs/algorithms.md).
+DEFAULT_BN_AGGREGATION = PAPER_BN_AGGREGATION
 
 
 def parse_grid(text: str) -> tuple[int, int]:
@@ -128,8 +129,9 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                        help="LN adaptation on the leader, cross-device BN adaptation on followers (default)")
     group.add_argument("--no-adapt", dest="adapt", action="store_false", help="no test-time adaptation")
     group.add_argument("--bn-aggregation", default=d.bn_aggregation, choices=BN_AGGREGATIONS,
-                       help="how a follower combines its BN statistics with its peers': the coordinate-wise "
-                            f"median, or {PAPER_BN_AGGREGATION} (the paper's) (default: %(default)s)")
+                       help="how a follower combines its BN statistics with its peers': mean (the paper's) or "
+                            "the coordinate-wise median, robust to one faulty peer of three or more "
+                            "(default: %(default)s)")
     group.add_argument("--leader-weights", default=d.leader_weights, help="leader checkpoint (default: the shipped one)")
     group.add_argument("--follower-weights", default=d.follower_weights, help="follower checkpoint (default: the shipped one)")
     group.add_argument("--swarm", default=d.swarm, help="swarm name, the root of every key (default: %(default)s)")

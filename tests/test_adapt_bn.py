@@ -239,17 +239,17 @@ def test_bank_age_is_configurable():
     assert bank.for_frame(6) == []
 
 
-def test_the_mission_option_names_the_rule_travels_to_every_node_and_defaults_to_the_median():
+def test_the_mission_option_names_the_rule_travels_to_every_node_and_defaults_to_the_papers_mean():
     import argparse
 
     from skyseg_edge.config import DEFAULT_BN_AGGREGATION, MissionConfig, add_mission_arguments, mission_config_from_args
 
     parser = argparse.ArgumentParser()
     add_mission_arguments(parser)
-    assert mission_config_from_args(parser.parse_args([])).bn_aggregation == DEFAULT_BN_AGGREGATION == "median"
-    config = mission_config_from_args(parser.parse_args(["--bn-aggregation", "mean"]))
-    assert config.bn_aggregation == "mean"
+    assert mission_config_from_args(parser.parse_args([])).bn_aggregation == DEFAULT_BN_AGGREGATION == "mean"
+    config = mission_config_from_args(parser.parse_args(["--bn-aggregation", "median"]))
+    assert config.bn_aggregation == "median"
     assert mission_config_from_args(parser.parse_args(config.to_args())) == config
     with pytest.raises(SystemExit):
         parser.parse_args(["--bn-aggregation", "trimmed"])
-    assert MissionConfig().bn_aggregation == "median"
+    assert MissionConfig().bn_aggregation == "mean"

@@ -137,14 +137,15 @@ def test_a_flood_drops_no_real_message_and_memory_stays_bounded(tmp_path_factory
 
 def test_followers_with_the_median_survive_a_member_sharing_extreme_bn_statistics(tmp_path_factory):
     """Followers 1 and 2 of an L-3F swarm get follower 3's statistics extreme (the attacker speaks
-    for follower 3, as a faulty follower 3 would): with the median (the default) the mission keeps
+    for follower 3, as a faulty follower 3 would): with the median (`--bn-aggregation median`) the mission keeps
     its mIoU within a point of the honest one; with the paper's mean it loses far more. The
     shipped checkpoints, so that the mIoU means something."""
     from skyseg_edge.models import DEFAULT_WEIGHTS
 
     shipped = (DEFAULT_WEIGHTS["leader"], DEFAULT_WEIGHTS["follower"])
-    honest = fly(tmp_path_factory.mktemp("honest"), shipped, followers=3)
-    defended = fly(tmp_path_factory.mktemp("median"), shipped, followers=3, attacks="bnstats")
+    median = ("--bn-aggregation", "median")
+    honest = fly(tmp_path_factory.mktemp("honest"), shipped, followers=3, mission=median)
+    defended = fly(tmp_path_factory.mktemp("median"), shipped, followers=3, attacks="bnstats", mission=median)
     undefended = fly(tmp_path_factory.mktemp("mean"), shipped, followers=3, attacks="bnstats",
                      mission=("--bn-aggregation", "mean"))
     for attacked in (defended, undefended):

@@ -12,8 +12,9 @@ middle value of the n contributions (the mean of the two middle ones when n is e
 the means and the variances separately. One peer whose statistics are wrong, however far, moves a
 median of three or more contributions at most to the next honest value; a mean of n it moves by
 1/n of its error. With two contributions the median is their mean: one faulty peer of two
-cannot be outvoted. Its cost on honest data and its effect under a byzantine follower are
-measured in docs/algorithms.md and docs/evaluation.md. The running statistics start
+cannot be outvoted. On honest validation data the median cost 0.30 mIoU points on clean data
+and 0.56 on the corrupted mean at L-3F, so the paper's mean is a mission's default
+(docs/algorithms.md); under a follower sharing extreme statistics it held (docs/evaluation.md). The running statistics start
 from the source statistics recorded on training data (per-image statistics, as the test stream
 measures them).
 
