@@ -126,11 +126,6 @@ def bnstats_to(swarm: str, to_id: int) -> str:
     return f"{validate_swarm(swarm)}/{BNSTATS}/{_id(to_id)}/*"
 
 
-def all_reports(swarm: str) -> str:
-    """Query expression: the report of every follower."""
-    return f"{validate_swarm(swarm)}/{REPORT}/*"
-
-
 def all_alive(swarm: str) -> str:
     """Liveliness subscription expression: every node of the swarm."""
     return f"{validate_swarm(swarm)}/{ALIVE}/*/*"

@@ -393,31 +393,41 @@ class Transport:
         """Ask every follower of the swarm for its report and wait for the answers (all
         queryables answered, `timeout_s` passed, or `stop` set); the reports by follower id.
 
+        One query per member, on its own key (`<swarm>/report/<id>`): the access list lets
+        follower N answer there only, so a query on `<swarm>/report/*` could not be sent to it.
         A reply that is not a member's, larger than `MAX_REPORT_BYTES`, not a JSON object, or that
         `admit(follower_id, report)` refuses (`DecodeError`) is counted as malformed (kind
         `report`) with its reason and left out."""
-        replies = self._session.get(keys.all_reports(self.swarm), target=zenoh.QueryTarget.ALL,
-                                    consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+        pending = {follower_id: self._session.get(keys.report_key(self.swarm, follower_id),
+                                                  target=zenoh.QueryTarget.ALL,
+                                                  consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+                   for follower_id in sorted(self.members or ())}
         reports: dict[int, dict] = {}
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline + 1.0 and not (stop is not None and stop.is_set()):
-            try:
-                reply = replies.try_recv()
-            except zenoh.ZError:  # every queryable answered, or the query timed out
-                break
-            if reply is None:
+        while pending and time.monotonic() < deadline + 1.0 and not (stop is not None and stop.is_set()):
+            replies_now = [(follower_id, replies) for follower_id, replies in pending.items()]
+            heard = False
+            for follower_id, replies in replies_now:
+                try:
+                    reply = replies.try_recv()
+                except zenoh.ZError:  # its queryables answered, or the query timed out
+                    del pending[follower_id]
+                    continue
+                if reply is None:
+                    continue
+                heard = True
+                if reply.ok is None:
+                    log.warning("a follower refused the report query: %s", reply.err.payload.to_string())
+                    continue
+                try:
+                    sender_id, report = self._read_report(reply.ok, admit)
+                except DecodeError as error:
+                    self.counters.record_malformed(keys.REPORT, error.reason)
+                    log.warning("dropped a report on %s (%s): %s", reply.ok.key_expr, error.reason, error)
+                    continue
+                reports[sender_id] = report
+            if not heard:
                 time.sleep(_REPORT_POLL_S)
-                continue
-            if reply.ok is None:
-                log.warning("a follower refused the report query: %s", reply.err.payload.to_string())
-                continue
-            try:
-                follower_id, report = self._read_report(reply.ok, admit)
-            except DecodeError as error:
-                self.counters.record_malformed(keys.REPORT, error.reason)
-                log.warning("dropped a report on %s (%s): %s", reply.ok.key_expr, error.reason, error)
-                continue
-            reports[follower_id] = report
         return reports
 
     def _read_report(self, sample: zenoh.Sample, admit: Callable[[int, dict], None] | None) -> tuple[int, dict]:
