@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import functools
 import json
-import os
 import logging
+import os
 import queue
 import threading
 import time
