@@ -194,3 +194,21 @@ def test_the_models_run_and_adapt_on_the_named_torch_device(tmp_path):
     second = [follower_step(follower, image, peers=[out.statistics]) for follower, out in zip(followers, first)]
     assert np.array_equal(second[0].labels, second[1].labels)
     assert np.array_equal(second[0].statistics.means, second[1].statistics.means)
+
+
+@pytest.mark.parametrize("role, other", [("leader", "follower"), ("follower", "leader")])
+def test_a_node_lists_the_mission_and_its_own_options_not_the_other_roles_yet_accepts_them(role, other):
+    from skyseg_edge.cli import build_parser
+    from skyseg_edge.nodes.options import ROLE_OPTIONS
+
+    parser = build_parser()
+    node = {"leader": ["leader"], "follower": ["follower", "--id", "1"]}[role]
+    sub = parser.parse_args(node)._command_parser
+    shown = sub.format_help()
+    assert "--corruption" in shown and "--followers" in shown, "the mission options"
+    assert all(option in shown for option in ROLE_OPTIONS[role]), "its own"
+    assert not any(option in shown for option in ROLE_OPTIONS[other]), "not the other role's"
+    given = {"--leader-weights": "x.pt", "--follower-weights": "x.pt", "--selector": "random", "--token-score": "peak",
+             "--stage-weights": "0.25,0.25,0.25,0.25", "--fusion": "replacement", "--deadline-ms": "5",
+             "--bn-aggregation": "median", "--peer-wait-ms": "5"}
+    parser.parse_args(node + [word for option in ROLE_OPTIONS[other] for word in (option, given[option])])

@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", help="write this follower's counters here (JSON) when it stops")
     parser.add_argument("--bn-max-age", type=int, default=1,
                         help="peer BN statistics older than this many frames are dropped (default: %(default)s)")
-    add_node_arguments(parser)
+    add_node_arguments(parser, role="follower")
     add_record_argument(parser, "this follower's messages")
 
 

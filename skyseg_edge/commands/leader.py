@@ -18,7 +18,7 @@ HELP = "run the leader UAV process"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_mission_size_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_node_arguments(parser)
+    add_node_arguments(parser, role="leader")
     add_record_argument(parser, "the leader's messages and its frames (viewer channels)")
     add_web_argument(parser)
 

@@ -40,10 +40,19 @@ def add_compute_arguments(parser: argparse.ArgumentParser) -> None:
                             "the device clock follows --board either way")
 
 
-def add_node_arguments(parser: argparse.ArgumentParser, *, zenoh: bool = True) -> None:
+#: Options of one role only, by role: the other role's node accepts them (the launcher and a
+#: mission file give every node the same options) but does not list them in its --help.
+ROLE_OPTIONS = {
+    "leader": ("--leader-weights", "--selector", "--token-score", "--stage-weights", "--fusion", "--deadline-ms"),
+    "follower": ("--follower-weights", "--bn-aggregation", "--peer-wait-ms"),
+}
+
+
+def add_node_arguments(parser: argparse.ArgumentParser, *, zenoh: bool = True, role: str | None = None) -> None:
     """The option groups of a node process: mission, compute, emulation, Zenoh and timing. The
     swarm launcher takes them all but Zenoh (it chooses its children's endpoints) and passes
-    them on. `--config FILE` gives any of them its value from a mission file (`mission_file`)."""
+    them on. `--config FILE` gives any of them its value from a mission file (`mission_file`).
+    A node of `role` leaves the other role's options (`ROLE_OPTIONS`) out of its --help."""
     parser.add_argument("--config", metavar="FILE",
                         help="a mission file (TOML) with option values; the command line wins (docs/runtime.md)")
     add_mission_arguments(parser)
@@ -52,6 +61,11 @@ def add_node_arguments(parser: argparse.ArgumentParser, *, zenoh: bool = True) -
     if zenoh:
         add_zenoh_arguments(parser)
     add_timing_arguments(parser)
+    hidden = {option for other, options in ROLE_OPTIONS.items() if other != role and role is not None
+              for option in options}
+    for action in parser._actions:
+        if hidden.intersection(action.option_strings):
+            action.help = argparse.SUPPRESS
 
 
 def add_record_argument(parser: argparse.ArgumentParser, what: str) -> None:
