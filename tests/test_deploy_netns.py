@@ -279,6 +279,7 @@ def test_a_bad_compose_file_is_reported_before_anything_is_made(tmp_path):
     leader = '"--out", "/results/mission", "--quiet"]'
     assert leader in COMPOSE.read_text()
     bad.write_text(COMPOSE.read_text().replace(leader, leader[:-1] + ', "--frames", "twenty"]'))
+    shutil.copy(COMPOSE.parent / "mission.toml", tmp_path / "mission.toml")
     completed = subprocess.run(skyseg("deploy", "netns", "up", "-f", str(bad), "--run-dir", str(tmp_path / "run")),
                                capture_output=True, text=True, timeout=60)
     assert completed.returncode == 2

@@ -109,7 +109,8 @@ def test_fake_members_are_ignored_and_cost_no_time(tmp_path, weights, clean_with
     summary = attacked["summary"]
     assert summary["frames_complete"] == FRAMES
     assert hashes(attacked) == hashes(clean_without_adaptation)
-    assert summary["rejected"]["alive"] == {"not_member": 2}, "followers 0 and 1000 are no members"
+    # Followers 0 and 1000 are no members, for the leader and for each of the two followers.
+    assert summary["rejected"]["alive"] == {"not_member": 2 * 3}, summary["rejected"]
     assert all(r["followers_alive"] == [1, 2] for r in attacked["records"])
     # Fake members used to cost every frame the whole deadline (20 s instead of about 1 s).
     clean_ms, attacked_ms = e2e_p50_ms(clean_without_adaptation), e2e_p50_ms(attacked)
