@@ -28,6 +28,8 @@ COMPOSE_FILES = [ROOT / "deploy" / "docker-compose.yml", ROOT / "deploy" / "dock
 HEALTH_CHECKED = ("router", "follower-1", "follower-2", "follower-3")
 #: The test checks what is counted, not timing: a deadline no loaded CI machine misses.
 DEADLINE_MS = 60_000
+#: The uid the image runs as (Dockerfile: user skyseg).
+IMAGE_UID = 10001
 
 pytestmark = [pytest.mark.containers, pytest.mark.slow]
 
@@ -83,6 +85,15 @@ def test_the_compose_swarm_flies_in_podman_from_an_offline_image_with_the_papers
                             "podman", "--context", str(ROOT)], capture_output=True, text=True, timeout=900)
     assert built.returncode == 0, built.stdout + built.stderr
     build_s = time.monotonic() - started
+    certs = ROOT / "deploy" / "certs"  # the compose file mounts it; issued here as its header says
+    issued_here = not certs.exists()
+    if issued_here:
+        from skyseg_edge.certs import issue_swarm
+        from skyseg_edge.netns.compose import read_compose
+
+        hosts = {service.name: [str(service.address)] for service in read_compose(COMPOSE_FILES[0]).services}
+        issue_swarm(certs, swarm="skyseg", followers=3, hosts=hosts)
+        subprocess.run(["chown", "-R", str(IMAGE_UID), str(certs)], check=True)  # the image's user reads its key
     three_frames = tmp_path / "three-frames.yml"
     three_frames.write_text(json.dumps({"services": {"leader": {"command": [
         "leader", "--followers", "3", "--frames", str(FRAMES), "--out", "/results/mission", "--quiet",
@@ -110,6 +121,8 @@ def test_the_compose_swarm_flies_in_podman_from_an_offline_image_with_the_papers
     finally:
         done.set()
         down = compose(files, "down", "-v", timeout=300)
+        if issued_here:
+            shutil.rmtree(certs)
     print(f"build {build_s:.0f} s (podman, offline), fly {fly_s:.0f} s ({FRAMES} frames)")
     assert down.returncode == 0, down.stdout + down.stderr
     assert left_behind() == {"containers": [], "networks": [], "volumes": []}

@@ -150,17 +150,18 @@ def test_the_viewer_channels_are_foxglove_schemas_and_the_fused_image_is_the_fus
 
 
 def test_replaying_a_missions_results_into_a_fresh_leader_gives_its_fused_maps_bit_for_bit(recorded, weights, tmp_path):
+    """Plain TCP: under a secure swarm's access list one identity may put only its own
+    follower's results, and a replayer has none of its own yet (docs/recording.md)."""
     leader_weights, _ = weights
-    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
-    certs = str(recorded / "certs")  # the mission's identities: the replayer connects as follower-1
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0])
     out = tmp_path / "rerun"
     leader = start(skyseg("leader", "--followers", str(FOLLOWERS), "--frames", str(FRAMES), "--out", str(out),
-                          "--quiet", "--no-pictures", "--listen", endpoint, "--secure", certs,
+                          "--quiet", "--no-pictures", "--listen", endpoint,
                           "--leader-weights", str(leader_weights)),
                    tmp_path / "leader.log")
     try:
         replayed = subprocess.run(skyseg("replay", str(recorded / "mission.mcap"), "--pace", "answer",
-                                         "--connect", endpoint, "--secure", certs, "--wait-s", "120"),
+                                         "--connect", endpoint, "--wait-s", "120"),
                                   capture_output=True, text=True, timeout=240)
         assert replayed.returncode == 0, replayed.stdout + replayed.stderr
         assert leader.wait(timeout=60) == 0, (tmp_path / "leader.log").read_text()

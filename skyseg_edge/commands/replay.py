@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.recording.recorder import RecordingUnavailable
     from skyseg_edge.recording.replay import ReplayError, replay
     from skyseg_edge.transport import FOLLOWER, stop_on_signals
+    from skyseg_edge.transport import keys
     from skyseg_edge.transport.options import zenoh_settings
     from skyseg_edge.transport.replay import ReplaySession
 
@@ -62,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
         if role != FOLLOWER or not number.isdigit():
             raise UsageError("--identity", f"expected follower-N, got {identity!r}")
         args.id = int(number)
+        # The swarm's access list, as its nodes carry it: its name and followers from the recording.
+        args.swarm = recording.swarm
+        args.followers = max((max(keys.parse_key(m.key).ids, default=0) for m in recording.wire_messages()),
+                             default=args.id)
         if not Path(args.secure, f"{identity}.pem").is_file():
             raise UsageError("--secure", f"no identity of {identity} in {args.secure}")
     with recording, stop_on_signals() as stop:

@@ -209,9 +209,3 @@ def json5_block(swarm: str, followers: int, indent: str = "  ") -> str:
         lines.append(f"{indent}  ],")
     lines.append(f"{indent}}},")
     return "\n".join(lines)
-
-
-if __name__ == "__main__":  # python -m skyseg_edge.transport.access SWARM FOLLOWERS
-    import sys
-
-    print(json5_block(sys.argv[1], int(sys.argv[2])))
