@@ -47,18 +47,26 @@ def test_certs_issues_a_ca_and_one_identity_per_node_with_private_keys(tmp_path)
 
 
 @pytest.mark.slow
-def test_a_secure_swarm_admits_no_outsider_and_tells_it_nothing(tmp_path):
+def start_secure_followers(tmp_path: Path, followers: int) -> tuple[str, list[str], Path, list]:
+    """Random-init checkpoints, the swarm's identities in tmp_path/swarm and its followers
+    1..`followers` started over mutual TLS: (the leader's endpoint, the options every node
+    takes, the mission folder, the follower processes)."""
     (tmp_path / "weights").mkdir()
     leader_weights, follower_weights = random_weights(tmp_path / "weights")
-    issue_swarm(tmp_path / "swarm", swarm="skyseg", followers=2)
-    issue_swarm(tmp_path / "other", swarm="skyseg", followers=2)  # the same names, another CA
+    issue_swarm(tmp_path / "swarm", swarm="skyseg", followers=followers)
     endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
-    common = ["--followers", "2", "--secure", str(tmp_path / "swarm"), "--leader-weights", str(leader_weights),
-              "--follower-weights", str(follower_weights)]
+    common = ["--followers", str(followers), "--secure", str(tmp_path / "swarm"), "--leader-weights",
+              str(leader_weights), "--follower-weights", str(follower_weights)]
     out = tmp_path / "mission"
-    followers = [start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen",
+    processes = [start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen",
                               loopback_endpoint(0, "tls"), "--report", str(out / f"follower-{i}.json"), *common),
-                       tmp_path / f"follower-{i}.log") for i in (1, 2)]
+                       tmp_path / f"follower-{i}.log") for i in range(1, followers + 1)]
+    return endpoint, common, out, processes
+
+
+def test_a_secure_swarm_admits_no_outsider_and_tells_it_nothing(tmp_path):
+    endpoint, common, out, followers = start_secure_followers(tmp_path, 2)
+    issue_swarm(tmp_path / "other", swarm="skyseg", followers=2)  # the same names, another CA
     outsiders = [start([sys.executable, OUTSIDER, "skyseg", endpoint], tmp_path / "plain.log"),
                  start([sys.executable, OUTSIDER, "skyseg", endpoint, str(tmp_path / "other"), "follower-1"],
                        tmp_path / "other-ca.log")]
@@ -92,16 +100,7 @@ def test_a_members_certificate_grants_only_its_own_keys(tmp_path):
     its puts on result/3, result/1, patch/* and other followers' BN-stat keys and its tokens
     for the leader, follower 3 and follower 4 never reach a node, and it hears no patch
     request, result or BN statistics, while the swarm flies with the paper's bytes."""
-    (tmp_path / "weights").mkdir()
-    leader_weights, follower_weights = random_weights(tmp_path / "weights")
-    issue_swarm(tmp_path / "swarm", swarm="skyseg", followers=3)
-    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
-    common = ["--followers", "3", "--secure", str(tmp_path / "swarm"), "--leader-weights", str(leader_weights),
-              "--follower-weights", str(follower_weights)]
-    out = tmp_path / "mission"
-    followers = [start(skyseg("follower", "--id", str(i), "--connect", endpoint, "--listen",
-                              loopback_endpoint(0, "tls"), "--report", str(out / f"follower-{i}.json"), *common),
-                       tmp_path / f"follower-{i}.log") for i in (1, 2, 3)]
+    endpoint, common, out, followers = start_secure_followers(tmp_path, 3)
     intruder = start([sys.executable, INTRUDER, "skyseg", endpoint, str(tmp_path / "swarm"), "follower-2"],
                      tmp_path / "intruder.log")
     leader = start(skyseg("leader", "--frames", "3", "--out", str(out), "--quiet", "--no-pictures",

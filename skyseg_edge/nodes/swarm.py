@@ -31,7 +31,7 @@ from skyseg_edge.certs import issue_swarm
 from skyseg_edge.emulation import CpuShare, spread_processes, thread_environment
 from skyseg_edge.nodes.interrupts import Interrupted, StopSignals
 from skyseg_edge.nodes.lifeline import Lifeline
-from skyseg_edge.nodes.records import FRAME_LOG, FrameLogTail, read_frame_records, trim_frame_log
+from skyseg_edge.nodes.records import FRAME_LOG, FrameLogTail, trim_frame_log
 from skyseg_edge.progress import Progress
 from skyseg_edge.recording import follower_recording_path
 from skyseg_edge.status import read_status, settle_status
@@ -176,9 +176,6 @@ class SwarmLauncher:
 
     def _status(self) -> dict:
         return read_status(self.plan.out_dir)
-
-    def _frames_done(self) -> list[dict]:
-        return read_frame_records(self.plan.out_dir / FRAME_LOG)
 
     def watch(self, leader: Child, show_progress: bool) -> int:
         """Follow the mission until the leader exits; its exit code. Raises ChildFailed if a

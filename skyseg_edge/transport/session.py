@@ -94,12 +94,12 @@ class NodeIdTaken(RuntimeError):
     """Another live process of the swarm already holds this node's role and id."""
 
 
-def _open_session(settings: ZenohSettings) -> zenoh.Session:
-    """A Zenoh session for `settings`, with Zenoh's own log on stderr as RUST_LOG asks (none
-    without it) and a warning for each setting of the config file the project overrides;
-    raises ConnectionError if Zenoh refuses it."""
+def _open_session(settings: ZenohSettings, config: zenoh.Config | None = None) -> zenoh.Session:
+    """A Zenoh session for `settings` (`config`: its `to_zenoh_config()`, if the caller has it),
+    with Zenoh's own log on stderr as RUST_LOG asks (none without it) and a warning for each
+    setting of the config file the project overrides; raises ConnectionError if Zenoh refuses it."""
     zenoh.try_init_log_from_env()
-    config = settings.to_zenoh_config()
+    config = config if config is not None else settings.to_zenoh_config()
     for overridden in settings.overridden_file_settings():
         log.warning(overridden)
     try:
@@ -185,11 +185,12 @@ class Transport:
         self._nonce = os.urandom(NONCE_BYTES)
         self._announced_wall_ns: int | None = None
         self._closed = False
-        self._lease_s = json.loads(settings.to_zenoh_config().get_json("transport/link/tx/lease")) / 1000
+        config = settings.to_zenoh_config()
+        self._lease_s = json.loads(config.get_json("transport/link/tx/lease")) / 1000
         self._queryables: list[zenoh.Queryable] = []
         #: Mutual TLS on every link (and, with it, the access list of `--secure`).
         self.secure = settings.tls is not None
-        self._session = _open_session(settings)
+        self._session = _open_session(settings, config)
         try:
             self._subscribers.append(
                 self._session.liveliness().declare_subscriber(
