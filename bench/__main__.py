@@ -3,7 +3,7 @@
 Suites: volume, latency, scaling, overhead, transport, models, algorithms, and `all` (these seven, the
 runtime's, in that order); kernel (the link model against a tbf-shaped veth pair, root), calibration
 (the device model against the paper), flops (rewrites the stored FLOP table), resolution,
-corruptions, bn_normalisation; the fault suites chaos (process kills, stops and restarts and a
+corruptions, bn_normalisation, bn_gate (the BN gate's bound); the fault suites chaos (process kills, stops and restarts and a
 lossy link during a mission), soak (resident memory over a long mission) and fuzz (mutated
 messages from an outsider on the swarm's keys). Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
 PNG plots beside it, its swarm runs under bench/results/runs/TIMESTAMP/, and prints Markdown
@@ -25,6 +25,7 @@ from pathlib import Path
 
 from bench import (
     algorithms,
+    bn_gate,
     bn_normalisation,
     calibration,
     chaos,
@@ -46,8 +47,8 @@ from bench.harness import RESULTS_DIR, BenchError, Options, run_suite
 #: What `all` runs: the runtime's suites, in this order.
 ALL = tuple(suite.NAME for suite in (volume, latency, scaling, overhead, transport, models, algorithms))
 SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms, kernel,
-                                          calibration, flops, resolution, corruptions, bn_normalisation, chaos, soak,
-                                          fuzz)}
+                                          calibration, flops, resolution, corruptions, bn_normalisation, bn_gate, chaos,
+                                          soak, fuzz)}
 
 
 def follower_counts(text: str) -> tuple[int, ...]:

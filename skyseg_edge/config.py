@@ -69,6 +69,7 @@ class MissionConfig:
     fusion: str = "probability"
     adapt: bool = True
     bn_aggregation: str = DEFAULT_BN_AGGREGATION
+    bn_gate: bool = True
     leader_weights: str = ""
     follower_weights: str = ""
     swarm: str = DEFAULT_SWARM
@@ -86,8 +87,8 @@ class MissionConfig:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             option = "--" + f.name.replace("_", "-")
-            if f.name == "adapt":
-                args.append("--adapt" if value else "--no-adapt")
+            if f.name in ("adapt", "bn_gate"):
+                args.append(option if value else f"--no-{option[2:]}")
             elif f.name == "low_cost":
                 args += ["--low-cost"] if value else []
             elif f.name == "grid":
@@ -132,6 +133,11 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                        help="how a follower combines its BN statistics with its peers': mean (the paper's) or "
                             "the coordinate-wise median, robust to one faulty peer of three or more "
                             "(default: %(default)s)")
+    group.add_argument("--bn-gate", dest="bn_gate", action="store_true", default=d.bn_gate,
+                       help="refuse peers' BN statistics that replay earlier ones or lie beyond what any "
+                            "honest capture shows (default; adapt/gate.py)")
+    group.add_argument("--no-bn-gate", dest="bn_gate", action="store_false",
+                       help="let every well-formed member's BN statistics into the adaptation")
     group.add_argument("--leader-weights", default=d.leader_weights, help="leader checkpoint (default: the shipped one)")
     group.add_argument("--follower-weights", default=d.follower_weights, help="follower checkpoint (default: the shipped one)")
     group.add_argument("--swarm", default=d.swarm, help="swarm name, the root of every key (default: %(default)s)")

@@ -21,6 +21,7 @@ with, from each peer, that peer's newest statistics of a frame before t, and no 
 
 from __future__ import annotations
 
+import collections
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -37,6 +38,7 @@ from skyseg_edge.adapt import (
     adapt_batch_norms,
     adapt_layer_norms,
 )
+from skyseg_edge.adapt.gate import BnGate
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA
 from skyseg_edge.config import DEFAULT_BN_AGGREGATION, MissionConfig
 from skyseg_edge.data import Box
@@ -293,13 +295,18 @@ class FollowerTeam:
 
     tamper: {follower id: what it shares in place of its statistics} for a faulty follower (the
     evaluator's byzantine runs); its own adaptation and refinement stay its own.
+    gate: each receiver screens what it receives with its BN gate (`adapt.gate`, a node's
+    `--bn-gate`); `refused` counts what the gates refused, by reason.
     """
 
     def __init__(self, followers: Mapping[int, FollowerModel], *, max_age_frames: int = MAX_PEER_AGE_FRAMES,
-                 tamper: Mapping[int, Callable[[BnStatistics], BnStatistics]] | None = None):
+                 tamper: Mapping[int, Callable[[BnStatistics], BnStatistics]] | None = None, gate: bool = False):
         self.followers = dict(sorted(followers.items()))
         self.banks = {follower_id: PeerStatsBank(max_age_frames) for follower_id in self.followers}
         self.tamper = dict(tamper or {})
+        self.gates = {follower_id: BnGate(*follower.bn.source_statistics(), follower.bn.layout.channels)
+                      for follower_id, follower in self.followers.items() if gate and follower.bn is not None}
+        self.refused: collections.Counter[str] = collections.Counter()
 
     def refine(self, frame_id: int, images: Mapping[int, np.ndarray]) -> dict[int, FollowerOutput]:
         """images: {follower id: its capture of the cell it was assigned}, in assignment order."""
@@ -312,7 +319,13 @@ class FollowerTeam:
                 continue
             shared = self.tamper[sender](output.statistics) if sender in self.tamper else output.statistics
             for receiver in outputs:
-                if receiver != sender:
+                if receiver == sender:
+                    continue
+                gate = self.gates.get(receiver)
+                reason = gate and gate.screen(sender, frame_id, shared.means, shared.variances)
+                if reason:
+                    self.refused[reason] += 1
+                else:
                     self.banks[receiver].put(sender, frame_id, shared)
         return outputs
 

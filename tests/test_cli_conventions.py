@@ -210,5 +210,6 @@ def test_a_node_lists_the_mission_and_its_own_options_not_the_other_roles_yet_ac
     assert not any(option in shown for option in ROLE_OPTIONS[other]), "not the other role's"
     given = {"--leader-weights": "x.pt", "--follower-weights": "x.pt", "--selector": "random", "--token-score": "peak",
              "--stage-weights": "0.25,0.25,0.25,0.25", "--fusion": "replacement", "--deadline-ms": "5",
-             "--bn-aggregation": "median", "--peer-wait-ms": "5"}
-    parser.parse_args(node + [word for option in ROLE_OPTIONS[other] for word in (option, given[option])])
+             "--bn-aggregation": "median", "--bn-gate": None, "--no-bn-gate": None, "--peer-wait-ms": "5"}
+    parser.parse_args(node + [word for option in ROLE_OPTIONS[other]
+                              for word in (option, given[option]) if word is not None])

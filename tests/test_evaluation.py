@@ -15,7 +15,7 @@ from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import FLOODNET_CLASSES
 from skyseg_edge.evaluation import EvaluationSettings, build_tables, evaluate
 from skyseg_edge.evaluation.matrix import BYZANTINE_TABLE, REPLACEMENT, PROBABILITY, SEGFORMER_ROLE, SwarmRun, Table
-from skyseg_edge.evaluation.tables import DROP_FUSED, DROP_HONEST_FOLLOWERS
+from skyseg_edge.evaluation.tables import BN_REFUSED, DROP_FUSED, DROP_HONEST_FOLLOWERS
 from skyseg_edge.evaluation.runs import WeatherStream
 from reference_swarm import InProcessSwarm
 from skyseg_edge.models import DEFAULT_WEIGHTS, create, load_checkpoint, save_checkpoint
@@ -94,21 +94,29 @@ def test_shared_runs_equal_in_process_swarm_frame_for_frame(weights):
 BYZANTINE_FRAMES = 2
 
 
-def test_the_median_holds_against_a_follower_sharing_extreme_statistics():
-    """The byzantine table's extreme-value rows on two clean frames with the shipped checkpoints:
-    with the median the fused map and followers 1-2 lose at most a point; with the mean the fused
-    map loses over 1 (1.80 measured) and followers 1-2 over 10."""
-    rows = tuple(r for r in BYZANTINE_TABLE.rows if r.run.byzantine in ("", "extreme"))
-    table = Table("byzantine", BYZANTINE_TABLE.title, rows)
+def test_the_gate_holds_against_extreme_and_stale_statistics_and_refuses_nothing_honest():
+    """The byzantine table's rows on two clean frames with the shipped checkpoints: with the BN
+    gate (a node's default) the fused map and followers 1-2 lose at most a point to extreme
+    statistics; with the paper's mean alone the fused map loses over 1 (1.80 measured) and
+    followers 1-2 over 10. The gate refuses follower 3's statistics: extreme ones as implausible
+    in both frames, the stale replay of frame 0 in frame 1, each at both receivers; an honest
+    run's it refuses none, so its maps are the ungated run's."""
+    wanted = {"honest, mean", "honest, mean + gate", "extreme, mean", "extreme, mean + gate", "stale, mean + gate"}
+    table = Table("byzantine", BYZANTINE_TABLE.title, tuple(r for r in BYZANTINE_TABLE.rows if r.method in wanted))
+    assert len(table.rows) == len(wanted)
     checkpoints = {role: load_checkpoint(DEFAULT_WEIGHTS[role]) for role in ("leader", "follower")}
     settings = EvaluationSettings(frames=BYZANTINE_FRAMES, weathers=("clean",))
     evaluation = evaluate(settings, checkpoints, (table,), show_progress=False)
     built = build_tables((table,), evaluation.results, model_names=evaluation.model_names, setup=evaluation.setup,
                          log=evaluation.log)
     scores = {row["method"]: row for row in built["byzantine"]}
-    defended, undefended = scores["extreme, median"], scores["extreme, mean"]
+    defended, undefended = scores["extreme, mean + gate"], scores["extreme, mean"]
     assert defended[DROP_FUSED] <= 1.0 and defended[DROP_HONEST_FOLLOWERS] <= 1.0, defended
     assert undefended[DROP_FUSED] > 1.0 and undefended[DROP_HONEST_FOLLOWERS] > 10.0, undefended
+    assert defended[BN_REFUSED] == 2 * BYZANTINE_FRAMES and undefended[BN_REFUSED] == 0
+    assert scores["stale, mean + gate"][BN_REFUSED] == 2 * (BYZANTINE_FRAMES - 1)
+    assert scores["honest, mean + gate"][BN_REFUSED] == 0
+    assert scores["honest, mean + gate"]["clean"] == scores["honest, mean"]["clean"]
 
 
 @pytest.fixture(scope="module")

@@ -137,24 +137,27 @@ def test_a_flood_drops_no_real_message_and_memory_stays_bounded(tmp_path_factory
     assert hashes(attacked) == hashes(clean), "no real message was lost, so no frame changed"
 
 
-def test_followers_with_the_median_survive_a_member_sharing_extreme_bn_statistics(tmp_path_factory):
+def test_the_bn_gate_keeps_a_member_sharing_extreme_bn_statistics_out(tmp_path_factory):
     """Followers 1 and 2 of an L-3F swarm get follower 3's statistics extreme (the attacker speaks
-    for follower 3, as a faulty follower 3 would): with the median (`--bn-aggregation median`) the mission keeps
-    its mIoU within a point of the honest one; with the paper's mean it loses far more. The
+    for follower 3, as a faulty follower 3 would): with the BN gate (a node's default) each
+    follower refuses them as implausible and the mission keeps its mIoU within a point of the
+    honest one; without it (`--no-bn-gate`, the paper's mean) the mission loses far more. The
     shipped checkpoints, so that the mIoU means something."""
     from skyseg_edge.models import DEFAULT_WEIGHTS
 
     shipped = (DEFAULT_WEIGHTS["leader"], DEFAULT_WEIGHTS["follower"])
-    median = ("--bn-aggregation", "median")
-    honest = fly(tmp_path_factory.mktemp("honest"), shipped, followers=3, mission=median)
-    defended = fly(tmp_path_factory.mktemp("median"), shipped, followers=3, attacks="bnstats", mission=median)
-    undefended = fly(tmp_path_factory.mktemp("mean"), shipped, followers=3, attacks="bnstats",
-                     mission=("--bn-aggregation", "mean"))
+    honest = fly(tmp_path_factory.mktemp("honest"), shipped, followers=3)
+    defended = fly(tmp_path_factory.mktemp("gate"), shipped, followers=3, attacks="bnstats")
+    undefended = fly(tmp_path_factory.mktemp("no-gate"), shipped, followers=3, attacks="bnstats",
+                     mission=("--no-bn-gate",))
     for attacked in (defended, undefended):
         assert attacked["summary"]["frames_complete"] == FRAMES
-        for i in (1, 2):
-            assert attacked["reports"][i]["received"]["by_type"]["bnstats"]["messages"] > 2 * FRAMES, \
-                "the extreme statistics reached the follower"
+    for i in (1, 2):
+        assert undefended["reports"][i]["received"]["by_type"]["bnstats"]["messages"] > 2 * FRAMES, \
+            "the extreme statistics reached the follower"
+        assert defended["reports"][i]["rejected"]["bnstats"].get("implausible", 0) > 0, "refused by the gate"
+        assert "implausible" not in undefended["reports"][i]["rejected"].get("bnstats", {})
+        assert "implausible" not in honest["reports"][i]["rejected"].get("bnstats", {})
     drop = honest["summary"]["miou"] - defended["summary"]["miou"]
     drop_without = honest["summary"]["miou"] - undefended["summary"]["miou"]
     assert drop <= 1.0, (honest["summary"]["miou"], defended["summary"]["miou"])

@@ -196,6 +196,12 @@ class CrossDeviceBnAdaptation:
         variances = torch.cat([layer.running_var for layer in self.layers]).cpu().numpy().copy()
         return means, variances
 
+    def source_statistics(self) -> tuple[np.ndarray, np.ndarray]:
+        """The source statistics adaptation starts from, fp32 (C,) each, in layout order."""
+        means = torch.cat([layer.source_mean for layer in self.layers]).cpu().numpy().copy()
+        variances = torch.cat([layer.source_var for layer in self.layers]).cpu().numpy().copy()
+        return means, variances
+
     def use_peer_statistics(self, peers: Sequence[BnStatistics]) -> None:
         """Statistics of the peers for the next forward (replacing the previous ones)."""
         per_layer: list[list[tuple[torch.Tensor, torch.Tensor]]] = [[] for _ in self.layers]

@@ -43,6 +43,8 @@ class SwarmRun:
     DeepLabv3+, local LN for SegFormer).
     bn_aggregation: how the followers combine their BN statistics with their peers'; the paper's
     mean unless a row says otherwise.
+    bn_gate: each follower screens its peers' statistics with the BN gate (`adapt.gate`), as a
+    node does by default; off in the paper-reproduction rows (it refuses nothing honest).
     byzantine: the attack (`byzantine.ATTACKS`) of the last follower on what it shares, "" for none.
     """
 
@@ -51,6 +53,7 @@ class SwarmRun:
     selection: SelectionConfig = SelectionConfig()
     adapt: bool = True
     bn_aggregation: str = PAPER_BN_AGGREGATION
+    bn_gate: bool = False
     byzantine: str = ""
 
     @property
@@ -158,11 +161,16 @@ BN_AGGREGATION_TABLE = Table("bn_aggregation", "BN aggregation at L-3F, honest f
     Row(rule, SwarmRun(followers=3, bn_aggregation=rule), PROBABILITY) for rule in BN_AGGREGATIONS
 ))
 
-#: One byzantine follower at L-3F: each attack with the paper's mean and with the median, beside
-#: the honest runs (not one of the six; `skyseg-edge eval --byzantine`).
+#: The defences of the byzantine table: (name, BN aggregation, BN gate). The first is no defence
+#: (the paper's rule), the second a node's default.
+BYZANTINE_DEFENCES = (("mean", "mean", False), ("mean + gate", "mean", True), ("median + gate", "median", True))
+
+#: One byzantine follower at L-3F: each attack under each defence, beside the honest runs (not
+#: one of the six; `skyseg-edge eval --byzantine`).
 BYZANTINE_TABLE = Table("byzantine", "One byzantine follower at L-3F (follower 3 shares wrong BN statistics)", tuple(
-    Row(f"{attack or 'honest'}, {rule}", SwarmRun(followers=3, bn_aggregation=rule, byzantine=attack), PROBABILITY)
-    for attack in ("", *ATTACKS) for rule in BN_AGGREGATIONS
+    Row(f"{attack or 'honest'}, {name}",
+        SwarmRun(followers=3, bn_aggregation=rule, bn_gate=gate, byzantine=attack), PROBABILITY)
+    for attack in ("", *ATTACKS) for name, rule, gate in BYZANTINE_DEFENCES
 ))
 
 

@@ -21,6 +21,7 @@ import platform
 
 from skyseg_edge.evaluation.evaluate import Evaluation
 from skyseg_edge.evaluation.tables import (
+    BN_REFUSED,
     DROP_FUSED,
     DROP_HONEST_FOLLOWERS,
     HONEST_FOLLOWERS,
@@ -40,6 +41,7 @@ HEADERS = {
     "tx2_latency_ms": "TX2 latency (ms)", "fusion_data_bytes": "Fusion data (B)",
     "bnstats_data_bytes": "BN-stat data (B)",
     DROP_FUSED: "Drop, fused (points)", DROP_HONEST_FOLLOWERS: "Drop, followers 1-2 (points)",
+    BN_REFUSED: "BN statistics refused",
 }
 HEADERS.update({f"{HONEST_FOLLOWERS}{key}": f"Followers 1-2 {header.lower()}" for key, header in list(HEADERS.items())
                 if key in ("clean", "snow", "fog", "frost", MEAN)})

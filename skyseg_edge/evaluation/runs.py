@@ -104,7 +104,7 @@ def follower_team(checkpoint: Checkpoint, run: SwarmRun) -> FollowerTeam:
     followers = {i: FollowerModel(copy.deepcopy(checkpoint), adapt=run.adapt, bn_aggregation=run.bn_aggregation)
                  for i in range(1, run.followers + 1)}
     tamper = {run.byzantine_id: byzantine_statistics(run.byzantine)} if run.byzantine else None
-    return FollowerTeam(followers, tamper=tamper)
+    return FollowerTeam(followers, tamper=tamper, gate=run.bn_gate)
 
 
 @dataclass
@@ -114,7 +114,8 @@ class RunResult:
     confusions: per fusion method (None for runs without refinements), summed over frames.
     follower_confusions: per follower id, its refinements against the ground truth of their boxes.
     refinements: follower results received; fusion_data_bytes / bnstats_data_bytes: their data
-    bytes summed (BN statistics counted once per peer they go to).
+    bytes summed (BN statistics counted once per peer they go to); bn_refused: peers' statistics
+    the followers' BN gates refused (`FollowerTeam.refused`).
     """
 
     num_classes: int
@@ -124,6 +125,7 @@ class RunResult:
     refinements: int = 0
     fusion_data_bytes: int = 0
     bnstats_data_bytes: int = 0
+    bn_refused: int = 0
 
     def add(self, fusion: str | None, prediction: np.ndarray, ground_truth: np.ndarray) -> None:
         matrix = confusion_matrix(prediction, ground_truth, self.num_classes)
@@ -192,6 +194,7 @@ class SwarmRunner:
         frame = refine_and_fuse(frame_id, leader_output, self.team, captures.follower_image,
                                 fused_boxes=captures.fused_boxes, grid=self.grid, methods=self.fusions)
         self.result.add_refinements(frame.followers)
+        self.result.bn_refused = sum(self.team.refused.values())
         for follower_id, output in frame.followers.items():
             box = captures.fused_boxes[frame.assignment[follower_id].index(self.grid)]
             self.result.add_follower(follower_id, output.labels, captures.ground_truth[box.y0:box.y1, box.x0:box.x1])

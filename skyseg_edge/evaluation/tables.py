@@ -27,6 +27,8 @@ HONEST_FOLLOWERS = "followers:"
 #: Byzantine table: honest run minus this one, averaged over the weathers run, fused and honest followers.
 DROP_FUSED = "drop_fused"
 DROP_HONEST_FOLLOWERS = "drop_followers"
+#: Byzantine table: peers' BN statistics the followers' BN gates refused, over the weathers run.
+BN_REFUSED = "bn_refused"
 
 #: The paper's deltas (SDD-C, Tables "Overall Performance" and "Comparison with and without
 #: Cross-Device TTA"), in mIoU points: SkySeg over the best single-UAV baseline on clean data
@@ -76,6 +78,7 @@ def _byzantine_columns(row: Row, results: Results) -> dict[str, float]:
         **{f"{HONEST_FOLLOWERS}{k}": v for k, v in followers.items()},
         DROP_FUSED: sum(honest_fused[w] - fused[w] for w in columns) / len(columns),
         DROP_HONEST_FOLLOWERS: sum(honest_followers[w] - followers[w] for w in columns) / len(columns),
+        BN_REFUSED: sum(results[w][row.run].bn_refused for w in columns),
     }
 
 

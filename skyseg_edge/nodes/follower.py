@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 from skyseg_edge.adapt import BnStatistics, PeerStatsBank
+from skyseg_edge.adapt.gate import BnGate
 from skyseg_edge.atomic import write_json_atomic
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import Box
@@ -39,7 +40,7 @@ from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
 from skyseg_edge.nodes import stages
 from skyseg_edge.nodes.admission import check_bnstats, check_request
 from skyseg_edge.pipeline import FollowerModel, follower_step
-from skyseg_edge.protocol import BnStats, PatchRequest, RefinementResult
+from skyseg_edge.protocol import BnStats, DecodeError, PatchRequest, RefinementResult
 from skyseg_edge.transport import FOLLOWER, LEADER, Delivery, Inbox, LivelinessEvent, Transport
 from skyseg_edge.transport.keys import node_name
 from skyseg_edge.world import World
@@ -96,6 +97,10 @@ class FollowerNode:
         self._leader_left = False
         layout = model.bn.layout if model.bn is not None else None
         self._bn_check = {"bn_fingerprint": layout.fingerprint, "bn_channels": layout.total_channels} if layout else {}
+        #: The BN gate (`adapt.gate`, `--bn-gate`), None without it or without BN adaptation.
+        self.gate = BnGate(*model.bn.source_statistics(), layout.channels) if layout and config.bn_gate else None
+        #: (peer, frame) of statistics the gate refused: that peer is not waited for that frame.
+        self.bn_refused: dict[tuple[int, int], str] = {}
 
     # -- message intake ------------------------------------------------------------------
 
@@ -105,6 +110,14 @@ class FollowerNode:
             check_request(message, self.world, self.config)
         else:
             check_bnstats(message, self.config, own_id=self.id)
+            reason = self.gate and self.gate.screen(message.sender_id, message.frame_id, message.means,
+                                                   message.variances)
+            if reason:
+                self.bn_refused[(message.sender_id, message.frame_id)] = reason
+                while len(self.bn_refused) > _BN_DELIVERIES_KEPT:
+                    del self.bn_refused[next(iter(self.bn_refused))]
+                raise DecodeError(f"BN statistics of frame {message.frame_id} from follower {message.sender_id} "
+                                  f"refused by the BN gate ({reason})", reason=reason)
 
     def _on_liveliness(self, event: LivelinessEvent) -> None:
         if event.role == FOLLOWER and event.joined:
@@ -116,6 +129,9 @@ class FollowerNode:
             self.pending.clear()
             self.bank.clear()
             self.bn_delivery_ms.clear()
+            self.bn_refused.clear()
+            if self.gate:
+                self.gate.clear()
             self.previous = None
             log.warning("the leader is back: a new mission, earlier frames and statistics forgotten")
 
@@ -152,16 +168,21 @@ class FollowerNode:
 
     def _await_peer_statistics(self, request: PatchRequest, stop: threading.Event) -> list[int]:
         """Drain the inbox until every other participant of `request` that is still alive has
-        shared its statistics of that frame, or `--peer-wait-ms` passed; the peers still missing."""
+        shared its statistics of that frame, or `--peer-wait-ms` passed; the peers still missing.
+        A peer whose statistics of that frame the BN gate refused has shared them: not waited for."""
         frame = request.frame_id
         peers = [p for p in request.participants if p != self.id]
         deadline = time.monotonic() + self.peer_wait_s
+
+        def heard(peer: int) -> bool:
+            return self.bank.has(peer, frame) or (peer, frame) in self.bn_refused
+
         while not stop.is_set() and time.monotonic() < deadline:
             alive = self.transport.alive_followers()
-            if all(self.bank.has(peer, frame) or peer not in alive for peer in peers):
+            if all(heard(peer) or peer not in alive for peer in peers):
                 break
             self._drain(POLL_S)
-        return [peer for peer in peers if not self.bank.has(peer, frame)]
+        return [peer for peer in peers if not heard(peer)]
 
     def _wait_for_peers(self, request: PatchRequest, stop: threading.Event) -> None:
         """Hold until the peers of the previous frame have shared its statistics (or time out),

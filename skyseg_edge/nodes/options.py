@@ -44,7 +44,7 @@ def add_compute_arguments(parser: argparse.ArgumentParser) -> None:
 #: mission file give every node the same options) but does not list them in its --help.
 ROLE_OPTIONS = {
     "leader": ("--leader-weights", "--selector", "--token-score", "--stage-weights", "--fusion", "--deadline-ms"),
-    "follower": ("--follower-weights", "--bn-aggregation", "--peer-wait-ms"),
+    "follower": ("--follower-weights", "--bn-aggregation", "--bn-gate", "--no-bn-gate", "--peer-wait-ms"),
 }
 
 
