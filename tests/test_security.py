@@ -86,6 +86,8 @@ def test_a_secure_swarm_admits_no_outsider_and_tells_it_nothing(tmp_path):
     assert summary["frames_complete"] == 3 and summary["config"]["secure"] is True
     assert summary["bytes_per_follower_per_frame"]["result"] == 1_440_000, "the paper's bytes, under TLS too"
     assert summary["malformed"] == {} and summary["rejected"] == {}, "no outsider's message got in"
+    assert summary["zenoh_refused"]["handshakes"] >= 2, "both outsiders' handshakes were refused, and counted"
+    assert summary["zenoh_refused"]["denied"] == {}, "no member broke its row"
     for i in (1, 2):
         report = json.loads((out / f"follower-{i}.json").read_text())
         assert report["malformed"] == {} and report["frames"] == 3
@@ -118,6 +120,9 @@ def test_a_members_certificate_grants_only_its_own_keys(tmp_path):
     assert summary["frames_complete"] == 3 and summary["config"]["secure"] is True
     assert summary["bytes_per_follower_per_frame"]["result"] == 1_440_000
     assert summary["malformed"] == {} and summary["rejected"] == {}, "a forged result or token reached the leader"
+    denied = summary["zenoh_refused"]["denied"]
+    assert denied.get("Put (ingress)", 0) > 0 and denied.get("Liveliness Token (ingress)", 0) > 0, denied
+    assert set(summary["zenoh_refused"]["denied_by"]) == {"follower-2"}, summary["zenoh_refused"]
     for i in (1, 2, 3):
         report = json.loads((out / f"follower-{i}.json").read_text())
         assert report["malformed"] == {} and report["frames"] == 3, f"follower {i} took a forged message"
@@ -130,8 +135,10 @@ def test_a_members_certificate_grants_only_its_own_keys(tmp_path):
 def test_the_printed_summary_says_how_the_links_were_secured_and_what_the_nodes_refused():
     from skyseg_edge.nodes.swarm import _security_line
 
-    secure = {"config": {"secure": True}, "malformed": {}, "rejected": {}}
-    assert _security_line(secure) == "links mutual TLS + access list by identity  messages the nodes refused 0"
+    secure = {"config": {"secure": True}, "malformed": {}, "rejected": {},
+              "zenoh_refused": {"denied": {"Put (ingress)": 7, "Declare Subscriber (ingress)": 2}, "handshakes": 3}}
+    assert _security_line(secure) == ("links mutual TLS + access list by identity  messages the nodes refused 0  "
+                                      "denied by the access list 9  TLS handshakes refused 3")
     insecure = {"config": {"secure": False}, "malformed": {"result": 3}, "rejected": {"bnstats": {"stale": 2}}}
     assert _security_line(insecure) == "links plain TCP, no authentication (--insecure)  messages the nodes refused 5"
 

@@ -143,6 +143,13 @@ def check_report(follower_id: int, report: dict) -> None:
                 _check_tallies(tallies, f"{direction}.{view}[{frame!r}]")
     _check_counts(report.get("malformed"), "malformed", 1)
     _check_counts(report.get("rejected"), "rejected", 2)
+    if "zenoh_refused" in report:
+        refused = report["zenoh_refused"]
+        if not isinstance(refused, dict):
+            raise DecodeError("zenoh_refused is not an object", reason="counters")
+        _check_counts(refused.get("denied"), "zenoh_refused.denied", 1)
+        _check_counts(refused.get("denied_by"), "zenoh_refused.denied_by", 1)
+        _check_counts({"handshakes": refused.get("handshakes")}, "zenoh_refused", 1)
     frames = report.get("frames")
     if isinstance(frames, bool) or not isinstance(frames, int) or frames < 0:
         raise DecodeError("frames is not a non-negative integer", reason="frames")

@@ -108,6 +108,22 @@ def merge_rejections(reports: Iterable[Mapping]) -> dict[str, dict[str, int]]:
     return {kind: dict(sorted(reasons.items())) for kind, reasons in sorted(total.items())}
 
 
+def merge_zenoh_refusals(reports: Iterable[Mapping]) -> dict | None:
+    """Sum what Zenoh refused before the nodes saw it (`zenoh_refused` of secure nodes' counter
+    snapshots, `transport.zenoh_log`); None when no node counted (an insecure mission)."""
+    counted = [report["zenoh_refused"] for report in reports if "zenoh_refused" in report]
+    if not counted:
+        return None
+    total: dict = {"denied": {}, "denied_by": {}, "handshakes": 0}
+    for refused in counted:
+        for view in ("denied", "denied_by"):
+            for name, count in refused.get(view, {}).items():
+                total[view][name] = total[view].get(name, 0) + int(count)
+        total["handshakes"] += int(refused.get("handshakes", 0))
+    return {"denied": dict(sorted(total["denied"].items())), "denied_by": dict(sorted(total["denied_by"].items())),
+            "handshakes": total["handshakes"]}
+
+
 def counter_totals(snapshot: Mapping) -> dict[str, dict[str, dict[str, dict[str, int]]]]:
     """The `by_type` and `by_link` tallies of both directions of a node's counter snapshot."""
     return {
@@ -206,6 +222,9 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
         for kind, count in counters.get("malformed", {}).items():
             summary["malformed"][kind] = summary["malformed"].get(kind, 0) + count
     summary["rejected"] = merge_rejections([leader_counters, *follower_counters])
+    refused_by_zenoh = merge_zenoh_refusals([leader_counters, *follower_counters])
+    if refused_by_zenoh is not None:
+        summary["zenoh_refused"] = refused_by_zenoh
     if confusion is not None and confusion.sum() > 0:
         summary["miou"] = round(100 * mean_iou(confusion), 2)
         summary["iou_per_class"] = {

@@ -298,14 +298,19 @@ def run_swarm(plan: SwarmPlan, *, show_progress: bool = True, signals: StopSigna
 
 
 def _security_line(summary: dict) -> str:
-    """How the links were secured, and what the nodes refused (what Zenoh's access control and
-    TLS refuse never reaches a node: it is in Zenoh's log only, docs/security.md)."""
+    """How the links were secured, what the nodes refused, and (secure) what Zenoh refused
+    before them: messages its access list denied, TLS handshakes it refused (docs/security.md)."""
     secure = summary.get("config", {}).get("secure")
     links = ("links mutual TLS + access list by identity" if secure
              else "links plain TCP, no authentication (--insecure)")
     refused = sum(summary.get("malformed", {}).values()) + sum(
         count for reasons in summary.get("rejected", {}).values() for count in reasons.values())
-    return f"{links}  messages the nodes refused {refused}"
+    line = f"{links}  messages the nodes refused {refused}"
+    if "zenoh_refused" in summary:
+        zenoh_refused = summary["zenoh_refused"]
+        line += (f"  denied by the access list {sum(zenoh_refused['denied'].values())}"
+                 f"  TLS handshakes refused {zenoh_refused['handshakes']}")
+    return line
 
 
 def format_summary(summary: dict) -> str:

@@ -16,6 +16,8 @@ import threading
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 
+from skyseg_edge.transport.zenoh_log import ZenohRefusals
+
 SENT = "sent"
 RECEIVED = "received"
 
@@ -74,6 +76,8 @@ class ByteCounters:
         self._malformed: dict[str, int] = defaultdict(int)
         self._rejected: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         self._dropped: dict[str, int] = defaultdict(int)
+        #: What Zenoh refused before the node saw it (`zenoh_log`), on a secure node.
+        self.zenoh_refusals: ZenohRefusals | None = None
 
     def record(
         self,
@@ -105,7 +109,7 @@ class ByteCounters:
 
     def snapshot(self) -> dict:
         """{"sent": {...}, "received": {...}, "malformed": {kind: n}, "rejected": {kind: {reason:
-        n}}, "dropped": {kind: n}},
+        n}}, "dropped": {kind: n}, and on a secure node "zenoh_refused" (`ZenohRefusals.snapshot`)},
         where each direction has `by_type`, `by_link`, `by_frame` (frame -> type) and
         `by_frame_link` (frame -> link) tallies of
         {"messages", "data_bytes", "payload_bytes"}."""
@@ -116,4 +120,5 @@ class ByteCounters:
                 "malformed": dict(sorted(self._malformed.items())),
                 "rejected": {kind: dict(sorted(reasons.items())) for kind, reasons in sorted(self._rejected.items())},
                 "dropped": dict(sorted(self._dropped.items())),
+                **({"zenoh_refused": self.zenoh_refusals.snapshot()} if self.zenoh_refusals else {}),
             }

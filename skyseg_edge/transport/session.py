@@ -61,6 +61,7 @@ from skyseg_edge.transport.inbox import Delivery, Received
 from skyseg_edge.transport.link_loss import CountersWithLinkLoss
 from skyseg_edge.transport.liveliness import AliveNodes
 from skyseg_edge.transport.membership import NONCE_BYTES, decode_holder, decode_members, encode_holder, encode_members
+from skyseg_edge.transport.zenoh_log import ZenohLogTap
 
 log = logging.getLogger(__name__)
 
@@ -190,6 +191,8 @@ class Transport:
         self._queryables: list[zenoh.Queryable] = []
         #: Mutual TLS on every link (and, with it, the access list of `--secure`).
         self.secure = settings.tls is not None
+        if self.secure:  # what Zenoh refuses before this node sees it, counted from its log
+            self.counters.zenoh_refusals = ZenohLogTap.install().refusals
         self._session = _open_session(settings, config)
         try:
             self._subscribers.append(
