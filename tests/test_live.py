@@ -13,6 +13,9 @@ import cv2
 import numpy as np
 import pytest
 
+from skyseg_edge.emulation.link import WIFI_A2A_RATE_BIT_S
+from skyseg_edge.recording.reader import Recording
+from skyseg_edge.recording.schemas import RADIO_TOPIC
 from skyseg_edge.transport import free_loopback_ports
 from swarm_support import random_weights, skyseg, start, stop_all, wait_for
 from test_report import Page
@@ -51,14 +54,34 @@ def _chromium():
                             options=options)
 
 
+def _radio_checked(radio: dict, received_payload_bytes: int | None) -> dict[str, float]:
+    """The busy fractions of a frame's radio channels under wifi-a2a; with the payload bytes the
+    leader received from follower 1 in the frame, that link's busy time is their air time."""
+    assert radio["link_profile"] == "wifi-a2a" and radio["window_device_ms"] > 0
+    fractions = {c["channel"]: c["busy_fraction"] for c in radio["channels"]}
+    assert set(fractions) <= {"leader->follower-1", "follower-1->leader", "radio leader"}, fractions
+    assert all(0 <= f <= 1 for f in fractions.values()), fractions
+    busy = {c["channel"]: c["busy_ms"] for c in radio["channels"]}
+    assert all(busy[c] == pytest.approx(fractions[c] * radio["window_device_ms"]) for c in busy)
+    if received_payload_bytes:
+        air_ms = 8 * received_payload_bytes / WIFI_A2A_RATE_BIT_S * 1000
+        assert busy["follower-1->leader"] == pytest.approx(air_ms, abs=0.01), (busy, air_ms)
+        assert busy["radio leader"] >= busy["follower-1->leader"]
+    return fractions
+
+
 def test_the_live_page_follows_a_flying_mission_read_only(tmp_path):
+    """Over wifi-a2a, recorded: the page shows the radio's busy fraction of each frame, the
+    recording carries the same, and the page says when the mission is done."""
     (tmp_path / "weights").mkdir()
     leader, follower = random_weights(tmp_path / "weights")
     port = free_loopback_ports(1)[0]
     base = f"http://127.0.0.1:{port}/"
-    swarm = start(skyseg("swarm", "--followers", "1", "--frames", str(FRAMES), "--out", str(tmp_path / "out"),
+    out = tmp_path / "out"
+    swarm = start(skyseg("swarm", "--followers", "1", "--frames", str(FRAMES), "--out", str(out),
                          "--quiet", "--insecure", "--no-pictures", "--leader-weights", str(leader),
-                         "--follower-weights", str(follower), "--web", f"127.0.0.1:{port}"), tmp_path / "swarm.log")
+                         "--follower-weights", str(follower), "--web", f"127.0.0.1:{port}",
+                         "--link", "wifi-a2a", "--record", str(out / "mission.mcap")), tmp_path / "swarm.log")
     browser = None
     try:
         wait_for(lambda: _state(base) is not None or swarm.poll() is not None, 120, "the live view")
@@ -78,13 +101,16 @@ def test_the_live_page_follows_a_flying_mission_read_only(tmp_path):
         assert first["state"] == "flying" and first["followers_expected"] == 1 and first["followers_alive"] == [1]
         assert {s["stage"] for s in first["stages"]} >= {"leader_inference", "fusion", "e2e"}
         assert any(link["link"] == "follower-1->leader" for link in first["links"])
+        _radio_checked(first["radio"], None)
         status, png = _get(base + "fused.png")
         assert status == 200 and cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).shape == (800, 1200, 3)
         if browser is not None:
             wait_for(lambda: browser.execute_script(
                 "const i = document.getElementById('fused'); return i.complete && i.naturalWidth > 0"), 30,
                 "the page to show the latest fused map")
+        states_seen = []
         while swarm.poll() is None and (state := _state(base)) is not None:
+            states_seen.append(state)
             if not frames_seen or frames_seen[-1] != state["frame"]:
                 frames_seen.append(state["frame"])
                 if browser is not None and state["frame"] > first["frame"]:
@@ -93,15 +119,32 @@ def test_the_live_page_follows_a_flying_mission_read_only(tmp_path):
                     browser.save_screenshot(str(tmp_path / "live.png"))
             time.sleep(0.2)
         assert len(frames_seen) >= 2 and frames_seen == sorted(frames_seen), frames_seen
-        if browser is not None:
-            errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"
-                      and "state.json" not in e["message"]]  # the leader gone at the end of the mission
-            assert not errors, errors
+        done = states_seen[-1]
+        assert done["state"] == "done" and done["frame"] == FRAMES - 1, [s["state"] for s in states_seen]
         assert swarm.wait(timeout=120) == 0, (tmp_path / "swarm.log").read_text()[-2000:]
+        if browser is not None:
+            status = browser.find_element("id", "status").text
+            assert status.startswith(f"done, frame {FRAMES - 1} of {FRAMES}"), status
+            assert "radio leader" in browser.find_element("id", "radio").text
+            # The page stopped polling once the mission was done: no poll failed after the leader left.
+            errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+            assert not errors, errors
     finally:
         if browser is not None:
             browser.quit()
         stop_all([swarm])
+    records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    assert done["radio"] == records[-1]["radio"]
+    shared = []
+    for record in records:
+        received = record["leader_bytes"]["received"]["by_link"].get("follower-1->leader", {})
+        in_time = not record["degraded"] and not record["late_results"]  # no result across two windows
+        shared.append(_radio_checked(record["radio"], received.get("payload_bytes") if in_time else None)
+                      .get("radio leader", 0.0))
+    assert max(shared) > 0.01, shared  # the results took air time: the figure is not a constant zero
+    with Recording(out / "mission.mcap") as recording:
+        recorded = [json.loads(data) for data in recording.viewer_messages(RADIO_TOPIC)]
+    assert recorded == [{"frame": r["frame"], **r["radio"]} for r in records]
 
 
 def test_a_live_view_beyond_loopback_without_tls_is_refused_before_anything_starts(tmp_path):

@@ -52,54 +52,57 @@ def run(args: argparse.Namespace) -> int:
 
     out_dir = Path(args.out)
     radio = node_radio(args, "leader")
-    # The transport opens (its port) and claims the leader's id before the models load; the
-    # recording is closed (its index written) after the transport.
-    with open_recorder(args, "leader") as recorder, stop_on_signals(stop=stop), \
-            open_transport(args, "leader", 0, radio, recorder) as transport, open_live_view(args) as live:
-        context = node_context(args, radio)
-        model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt,
-                            device=args.torch_device)
-        transport.limit_payloads(payload_limits(context.world, bn_channels=None))
-        node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
-                          frames=args.frames, deadline_ms=args.deadline_ms,
-                          out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet,
-                          recorder=recorder, live=live)
+    # The live view serves until the leader's final state is in it (after the summary): it is
+    # opened first and closed last.
+    with open_live_view(args) as live:
+        # The transport opens (its port) and claims the leader's id before the models load; the
+        # recording is closed (its index written) after the transport.
+        with open_recorder(args, "leader") as recorder, stop_on_signals(stop=stop), \
+                open_transport(args, "leader", 0, radio, recorder) as transport:
+            context = node_context(args, radio)
+            model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt,
+                                device=args.torch_device)
+            transport.limit_payloads(payload_limits(context.world, bn_channels=None))
+            node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
+                              frames=args.frames, deadline_ms=args.deadline_ms,
+                              out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet,
+                              recorder=recorder, live=live)
+            try:
+                records = node.run(stop, args.wait_s)
+                follower_reports = node.follower_reports(stop)
+            except BaseException as error:
+                node.write_status("failed", f"{type(error).__name__}: {error}")
+                raise
+            report = {
+                "node": "leader",
+                "followers": args.followers,
+                "class_names": list(context.world.class_names),
+                "fused_hw": list(context.world.setup.fused_hw),
+                "confusion": node.confusion.tolist(),
+                "config": {**vars(context.config), "device": context.emulation.device.name,
+                           "link": context.emulation.link.name, "pace": str(context.emulation.pace),
+                           "secure": transport.secure},
+                **transport.counters.snapshot(),
+            }
         try:
-            records = node.run(stop, args.wait_s)
-            follower_reports = node.follower_reports(stop)
+            write_json_atomic(out_dir / "leader.json", report)
+            reports = [follower_reports[i] for i in sorted(follower_reports)]
+            records = with_follower_bytes(records, reports)
+            write_frame_log(out_dir / FRAME_LOG, records)
+            reported = [r["node"] for r in reports]
+            summary = summarise(records, followers=args.followers, leader_counters=report, follower_counters=reports,
+                                confusion=node.confusion, class_names=context.world.class_names,
+                                fused_hw=context.world.setup.fused_hw,
+                                extra={"config": report["config"], "follower_reports": reported,
+                                       "followers_unreported": [node_name("follower", i)
+                                                                for i in context.config.follower_ids
+                                                                if node_name("follower", i) not in reported]})
+            write_json_atomic(out_dir / "summary.json", summary, indent=2)
         except BaseException as error:
             node.write_status("failed", f"{type(error).__name__}: {error}")
             raise
-        report = {
-            "node": "leader",
-            "followers": args.followers,
-            "class_names": list(context.world.class_names),
-            "fused_hw": list(context.world.setup.fused_hw),
-            "confusion": node.confusion.tolist(),
-            "config": {**vars(context.config), "device": context.emulation.device.name,
-                       "link": context.emulation.link.name, "pace": str(context.emulation.pace),
-                       "secure": transport.secure},
-            **transport.counters.snapshot(),
-        }
-    try:
-        write_json_atomic(out_dir / "leader.json", report)
-        reports = [follower_reports[i] for i in sorted(follower_reports)]
-        records = with_follower_bytes(records, reports)
-        write_frame_log(out_dir / FRAME_LOG, records)
-        reported = [r["node"] for r in reports]
-        summary = summarise(records, followers=args.followers, leader_counters=report, follower_counters=reports,
-                            confusion=node.confusion, class_names=context.world.class_names,
-                            fused_hw=context.world.setup.fused_hw,
-                            extra={"config": report["config"], "follower_reports": reported,
-                                   "followers_unreported": [node_name("follower", i)
-                                                            for i in context.config.follower_ids
-                                                            if node_name("follower", i) not in reported]})
-        write_json_atomic(out_dir / "summary.json", summary, indent=2)
-    except BaseException as error:
-        node.write_status("failed", f"{type(error).__name__}: {error}")
-        raise
-    if len(records) < args.frames:
-        node.write_status("failed", f"stopped after {len(records)} of {args.frames} frames")
-    else:
-        node.write_status("done")
+        if len(records) < args.frames:
+            node.write_status("failed", f"stopped after {len(records)} of {args.frames} frames")
+        else:
+            node.write_status("done")
     return 0

@@ -272,6 +272,11 @@ class Transfer:
         return self.delivery_ms - self.send_ms
 
 
+def link_name(sender: str, receiver: str) -> str:
+    """The name of the directed link from node `sender` to node `receiver`: `follower-1->leader`."""
+    return f"{sender}->{receiver}"
+
+
 #: Tells a link's drop stream from its jitter and loss stream.
 _DROP_STREAM = 1
 

@@ -3,16 +3,20 @@
 Routes (GET only; anything else is 405):
 
 - `/` — the page: the latest fused map with the selected cells, the followers alive, the
-  frame's stages on both clocks and the bytes per link; a small inline script polls
-  `/state.json` every `POLL_MS` and reloads the picture when a new frame is in. Nothing is
+  frame's stages on both clocks, the bytes per link and the busy fraction of the leader's radio
+  channels; a small inline script polls `/state.json` every `POLL_MS`, reloads the picture when
+  a new frame is in, and stops polling once the mission is over (`done`, `failed`). Nothing is
   loaded from elsewhere;
-- `/state.json` — the latest state: `state` (`waiting`, `flying`, `done`), `frame`, `frames`,
-  `followers_alive`, `followers_expected`, `degraded`, `miou`, `cells`, `stages` and `links`;
+- `/state.json` — the latest state: `state` (`waiting`, `flying`, then `done` once the leader
+  has written its summary, or `failed`), `frame`, `frames`, `followers_alive`,
+  `followers_expected`, `degraded`, `miou`, `cells`, `stages`, `links` and `radio` (the frame
+  record's: `link_profile`, `window_device_ms`, `channels`);
 - `/fused.png` — the latest fused map in the class palette, the cells boxed in their follower's
   colour; encoded when first asked for, once per frame, on the server's thread.
 
 The leader only hands over references (`update`), so the frame's path never waits for an
-encoder or a client. Where it listens (`check_web_address`): a loopback address as it is; any
+encoder or a client. Closed in a final state, the server first serves it for `FINAL_STATE_S`,
+so that a page polling every `POLL_MS` shows that the mission is over. Where it listens (`check_web_address`): a loopback address as it is; any
 other only over TLS with the leader's certificate of the swarm (`--secure DIR`), else refused.
 """
 
@@ -24,6 +28,7 @@ import json
 import logging
 import ssl
 import threading
+import time
 from pathlib import Path
 from typing import Sequence
 
@@ -36,6 +41,10 @@ log = logging.getLogger(__name__)
 
 #: How often the page asks for the state.
 POLL_MS = 500
+#: The states after which nothing changes: the page stops polling.
+FINAL_STATES = ("done", "failed")
+#: How long a closing server still serves a final state: two polls of the page.
+FINAL_STATE_S = 2 * POLL_MS / 1000
 DEFAULT_HOST = "127.0.0.1"
 INSTALL_HINT = "pip install 'skyseg-edge[web]'"
 
@@ -88,7 +97,8 @@ table { border-collapse: collapse; } td, th { border: 1px solid #ddd; padding: .
 <p id="status">waiting for the first state</p>
 <img id="fused" alt="latest fused map">
 <div class="cols"><div><h2>Stages (ms)</h2><table id="stages"></table></div>
-<div><h2>Bytes per link</h2><table id="links"></table></div></div>
+<div><h2>Bytes per link</h2><table id="links"></table></div>
+<div><h2>Radio air time</h2><p id="radio-window"></p><table id="radio"></table></div></div>
 <script>
 let shown = null;
 function rows(table, head, items) {
@@ -115,12 +125,19 @@ async function poll() {
          state.stages.map(s => [s.stage, s.wall_ms.toFixed(1), s.device_ms.toFixed(1)]));
     rows(document.getElementById("links"), ["link", "direction", "messages", "payload bytes"],
          state.links.map(l => [l.link, l.direction, l.messages, l.payload_bytes.toLocaleString()]));
+    const radio = state.radio.channels || [];
+    document.getElementById("radio-window").textContent = radio.length === 0 ? "" : "link " + state.radio.link_profile
+      + ", busy over the last " + state.radio.window_device_ms.toFixed(0) + " device ms";
+    rows(document.getElementById("radio"), ["channel", "busy ms", "busy"],
+         radio.map(c => [c.channel, c.busy_ms.toFixed(1), (100 * c.busy_fraction).toFixed(1) + "%"]));
+    if (FINAL_STATES.includes(state.state)) return;
   } catch (error) {
     document.getElementById("status").textContent = "the leader is gone (" + error + ")";
   }
   setTimeout(poll, POLL_MS);
 }
 const POLL_MS = {poll_ms};
+const FINAL_STATES = {final_states};
 poll();
 </script></body></html>
 """
@@ -141,7 +158,7 @@ class LiveView:
         self._lock = threading.Lock()
         self._state = {"swarm": swarm, "state": "waiting", "frame": None, "frames": frames, "followers_alive": [],
                        "followers_expected": followers, "degraded": False, "miou": None, "cells": [], "stages": [],
-                       "links": []}
+                       "links": [], "radio": {}}
         self._fused: tuple[np.ndarray, list] | None = None
         self._png: tuple[int, bytes] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -172,7 +189,7 @@ class LiveView:
                 cells=[{"follower": f, "box": list(box), "arrived": arrived} for f, box, arrived, _ in cells],
                 stages=[{"stage": s, "wall_ms": t["wall_ms"], "device_ms": t["device_ms"]}
                         for s, t in record["stages"].items()],
-                links=links)
+                links=links, radio=record.get("radio", {}))
             self._fused = (fused, list(cells), num_classes)
 
     # -- the server ------------------------------------------------------------------------
@@ -204,7 +221,8 @@ class LiveView:
         web = self._web
 
         async def page(_request):
-            return web.Response(text=PAGE.replace("{poll_ms}", str(POLL_MS)), content_type="text/html")
+            page = PAGE.replace("{poll_ms}", str(POLL_MS)).replace("{final_states}", json.dumps(FINAL_STATES))
+            return web.Response(text=page, content_type="text/html")
 
         async def state(_request):
             return web.json_response(self.state(), headers={"Cache-Control": "no-store"})
@@ -252,6 +270,9 @@ class LiveView:
         log.info("live view on %s://%s:%d/", "https" if self._ssl else "http", self.host, self.port)
 
     def close(self) -> None:
+        """Stop the server, after `FINAL_STATE_S` of serving a final state."""
         if self._loop is not None and self._thread is not None and self._thread.is_alive():
+            if self.state()["state"] in FINAL_STATES:
+                time.sleep(FINAL_STATE_S)
             self._loop.call_soon_threadsafe(self._loop.stop)
             self._thread.join(timeout=5)

@@ -102,6 +102,8 @@ class LeaderNode:
         self.selection = SelectionConfig.of_mission(config)
         #: The leader's byte counters at the last frame record, for the record's `leader_bytes`.
         self._counted: dict | None = None
+        #: The device time of the last frame record, where the record's `radio` window starts.
+        self._radio_since_ms: float | None = None
 
     # -- intake --------------------------------------------------------------------------
 
@@ -297,6 +299,8 @@ class LeaderNode:
         fused_boxes = self.world.fused_boxes(index)
         counters = self.transport.counters.snapshot()
         counted = counter_totals(counters)
+        recorded_device_ms = self.clock.now_ms()
+        radio_since_ms = started_device if self._radio_since_ms is None else self._radio_since_ms
         record = {
             "frame": frame_id,
             "scene_index": index,
@@ -312,12 +316,17 @@ class LeaderNode:
             # Every byte the leader sent or received since the previous record (late results of
             # earlier frames included), by type and by link: the records sum to the summary's.
             "leader_bytes": counter_delta(counted, self._counted),
+            # How busy each of the leader's radio channels was since the previous record, on the
+            # device clock (emulation/airtime.py); {} without a radio model.
+            "radio": (self.transport.radio.busy(radio_since_ms, recorded_device_ms)
+                      if self.transport.radio is not None else {}),
             "late_results": late,
             "miou": round(100 * mean_iou(confusion), 2),
             "fused_shape": list(fused.labels.shape),
             "fused_sha256": hashlib.sha256(np.ascontiguousarray(fused.labels).tobytes()).hexdigest(),
         }
         self._counted = counted
+        self._radio_since_ms = recorded_device_ms
         self.log.add(record)
         boxes = []
         for fid, cell in assignment.items():

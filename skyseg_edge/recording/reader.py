@@ -1,5 +1,5 @@
-"""Reading a recording back: its mission metadata and its wire messages in the order they were
-logged (what `skyseg-edge replay` republishes and the tests decode)."""
+"""Reading a recording back: its mission metadata, its wire messages in the order they were
+logged (what `skyseg-edge replay` republishes and the tests decode) and its viewer channels."""
 
 from __future__ import annotations
 
@@ -68,6 +68,11 @@ class Recording:
                 continue
             yield WireMessage(meta["key"], meta["direction"], meta["msg_type"], meta["sender"], meta["receiver"],
                               bytes(message.data), message.log_time, message.publish_time)
+
+    def viewer_messages(self, topic: str) -> Iterator[bytes]:
+        """The JSON messages of viewer channel `topic` (`schemas.VIEWER_SCHEMAS`) in log-time order."""
+        for _schema, channel, message in self._reader.iter_messages(topics=[topic], log_time_order=True):
+            yield bytes(message.data)
 
     def close(self) -> None:
         self._file.close()

@@ -10,8 +10,9 @@ Two kinds of channels (`recording/schemas.py`):
   received samples are recorded as they enter the node's inbox (a sample the Transport refuses
   before copying it, `not_member` or `too_large`, is not);
 - viewer channels (the leader only): per frame, the leader image, the coarse and the fused maps
-  as PNG in the class palette, the selected cells as image annotations on the fused map, and
-  the frame's stage timings on both clocks and bytes per link.
+  as PNG in the class palette, the selected cells as image annotations on the fused map, the
+  frame's stage timings on both clocks and bytes per link, and the busy fraction of the
+  leader's radio channels (`radio` of its frame record).
 
 The callers only queue work: one background thread writes the file, so neither a Zenoh thread
 nor the frame's path ever waits for a disk or a PNG encoder. The file is written as it goes
@@ -251,3 +252,5 @@ class MissionRecorder:
             "stages": [{"stage": stage, "wall_ms": t["wall_ms"], "device_ms": t["device_ms"]}
                        for stage, t in record["stages"].items()],
             "links": links})
+        if record.get("radio"):
+            self._viewer(schemas.RADIO_TOPIC, wall_ns, {"frame": record["frame"], **record["radio"]})

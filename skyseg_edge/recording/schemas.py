@@ -11,7 +11,8 @@ Viewer channels use Foxglove's well-known schemas with JSON encoding (`foxglove.
 `foxglove.ImageAnnotations`), so Foxglove shows them without plug-ins; bytes are base64 in JSON,
 timestamps `{"sec", "nsec"}`, enums their numbers. The per-stage timings and link bytes have no
 well-known schema: `skyseg.FrameTimings` is a plain JSON schema (Foxglove's Plot and Raw
-Message panels read any JSON channel).
+Message panels read any JSON channel), and so is `skyseg.RadioBusy`, the busy fraction of the
+leader's radio channels per frame.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ COARSE_TOPIC = "/leader/coarse"
 FUSED_TOPIC = "/leader/fused"
 CELLS_TOPIC = "/leader/cells"
 TIMINGS_TOPIC = "/leader/timings"
+RADIO_TOPIC = "/leader/radio"
 #: The name of the mission's metadata record.
 MISSION_METADATA = "skyseg.mission"
 
@@ -98,8 +100,19 @@ FRAME_TIMINGS = {
                    "stages": {"type": "array", "items": _STAGE_TIME},
                    "links": {"type": "array", "items": _LINK_BYTES}},
 }
+_CHANNEL_BUSY = {"type": "object", "properties": {
+    "channel": {"type": "string", "description": "a link (follower-1->leader), radio <node> or swarm channel"},
+    "busy_ms": {"type": "number", "description": "device ms on the air inside the window"},
+    "busy_fraction": {"type": "number", "minimum": 0, "maximum": 1, "description": "busy_ms / window_device_ms"}}}
+RADIO_BUSY = {
+    "title": "skyseg.RadioBusy", "type": "object",
+    "description": "How busy each of the leader's radio channels was since the frame before, on the device clock "
+                   "(its frame record's radio; skyseg_edge/emulation/airtime.py)",
+    "properties": {"frame": {"type": "integer"}, "link_profile": {"type": "string"},
+                   "window_device_ms": {"type": "number"}, "channels": {"type": "array", "items": _CHANNEL_BUSY}},
+}
 #: Viewer topic -> its schema.
 VIEWER_SCHEMAS = {IMAGE_TOPIC: COMPRESSED_IMAGE, COARSE_TOPIC: COMPRESSED_IMAGE, FUSED_TOPIC: COMPRESSED_IMAGE,
-                  CELLS_TOPIC: IMAGE_ANNOTATIONS, TIMINGS_TOPIC: FRAME_TIMINGS}
+                  CELLS_TOPIC: IMAGE_ANNOTATIONS, TIMINGS_TOPIC: FRAME_TIMINGS, RADIO_TOPIC: RADIO_BUSY}
 #: PointsAnnotationType.LINE_LOOP in Foxglove's schema.
 LINE_LOOP = 2

@@ -16,6 +16,8 @@ import threading
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 
+from skyseg_edge.emulation.link import link_name
+
 SENT = "sent"
 RECEIVED = "received"
 
@@ -59,10 +61,6 @@ class _Direction:
                 for frame, links in sorted(self.by_frame_link.items())
             },
         }
-
-
-def link_name(sender: str, receiver: str) -> str:
-    return f"{sender}->{receiver}"
 
 
 class ByteCounters:
