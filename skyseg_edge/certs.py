@@ -7,6 +7,8 @@
     leader.pem, leader.key      the leader's certificate and key (common name `leader`)
     follower-N.pem, .key        one per follower 1..N (common name `follower-N`)
     router.pem, router.key      the router's, for a swarm with one
+    replayer.pem, .key          `skyseg-edge replay`'s (common name `replayer`), unless
+                                `replayer=False`: a swarm that allows no replay issues none
 
 Keys are ECDSA P-256, written readable by their owner only (0600). Each certificate names the
 addresses its node listens on (subject alternative names): loopback by default, more with
@@ -25,6 +27,8 @@ from typing import NamedTuple
 
 CA_NAME = "ca"
 ROUTER = "router"
+#: The identity `skyseg-edge replay --secure` connects with (its rows: transport/access.py).
+REPLAYER = "replayer"
 #: Every certificate names these, so nodes on one host can reach each other.
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
 DEFAULT_VALID_DAYS = 30
@@ -67,9 +71,10 @@ def _subject_names(hosts: Sequence[str]):
 
 
 def issue_swarm(out_dir: str | os.PathLike, *, swarm: str, followers: int,
-                hosts: Mapping[str, Sequence[str]] | None = None, valid_days: int = DEFAULT_VALID_DAYS) -> list[str]:
-    """A fresh CA and an identity for the leader, followers 1..`followers` and a router, in
-    `out_dir` (module docstring); the node names issued."""
+                hosts: Mapping[str, Sequence[str]] | None = None, valid_days: int = DEFAULT_VALID_DAYS,
+                replayer: bool = True) -> list[str]:
+    """A fresh CA and an identity for the leader, followers 1..`followers`, a router and (with
+    `replayer`) the replayer, in `out_dir` (module docstring); the names issued."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -103,7 +108,7 @@ def issue_swarm(out_dir: str | os.PathLike, *, swarm: str, followers: int,
     _write(ca_files.private_key, pem_key(ca_key), private=True)
     _write(ca_files.ca_certificate, ca_certificate.public_bytes(serialization.Encoding.PEM), private=False)
 
-    nodes = ["leader", *(f"follower-{i}" for i in range(1, followers + 1)), ROUTER]
+    nodes = ["leader", *(f"follower-{i}" for i in range(1, followers + 1)), ROUTER, *([REPLAYER] if replayer else [])]
     for node in nodes:
         key = ec.generate_private_key(ec.SECP256R1())
         certificate = (

@@ -46,14 +46,26 @@ def test_the_section_denies_by_default_and_names_each_member_by_its_certificate(
     section = access_control("skyseg", 2)
     assert section["enabled"] is True and section["default_permission"] == "deny"
     assert [s["cert_common_names"] for s in section["subjects"]] == [["leader"], ["follower-1"], ["follower-2"],
-                                                                     ["router"]]
+                                                                     ["replayer"], ["router"]]
 
 
 def test_a_router_may_relay_what_any_row_grants_and_nothing_else():
     section = access_control("skyseg", 2)
     assert allowed(section, "router", "ingress", "put") == sorted(
-        ["skyseg/patch/*", "skyseg/result/1", "skyseg/bnstats/*/1", "skyseg/result/2", "skyseg/bnstats/*/2"])
+        ["skyseg/patch/*", "skyseg/result/1", "skyseg/bnstats/*/1", "skyseg/result/2", "skyseg/bnstats/*/2",
+         "skyseg/result/*", "skyseg/bnstats/*/*"])  # the last two: the replayer's
     assert allowed(section, "router", "ingress", "delete") == []
+
+
+def test_the_replayer_may_replay_followers_but_never_speak_for_the_leader():
+    section = access_control("skyseg", 3)
+    assert allowed(section, "replayer", "ingress", "put") == ["skyseg/bnstats/*/*", "skyseg/result/*"]
+    assert allowed(section, "replayer", "ingress", "liveliness_token") == ["skyseg/alive/follower/*"]
+    assert allowed(section, "replayer", "ingress", "declare_subscriber") == ["skyseg/patch/*"]
+    assert allowed(section, "replayer", "egress", "put") == ["skyseg/patch/*"]
+    for message in ("query", "reply", "declare_queryable", "liveliness_query", "delete"):
+        assert allowed(section, "replayer", "ingress", message) == [], message
+    assert "skyseg/result/*" in allowed(section, "router", "ingress", "put"), "the router relays the replayer too"
 
 
 def test_a_new_message_kind_is_one_more_row():
@@ -69,7 +81,7 @@ def test_a_bad_row_or_swarm_is_refused():
     with pytest.raises(ValueError, match="unknown action"):
         access_control("skyseg", 2, (Grant("x", LEADER, "publish", ("{swarm}/x",)),))
     with pytest.raises(ValueError, match="unknown role"):
-        access_control("skyseg", 2, (Grant("x", "replayer", PUT, ("{swarm}/x",)),))
+        access_control("skyseg", 2, (Grant("x", "ground-station", PUT, ("{swarm}/x",)),))
     with pytest.raises(ValueError, match="must not contain"):
         access_control("sky/seg", 2)
 

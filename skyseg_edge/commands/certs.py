@@ -3,8 +3,9 @@
   skyseg-edge certs --swarm skyseg --followers 3 --out certs/
   skyseg-edge certs --followers 2 --out certs/ --host follower-1=10.77.0.21 --host leader=10.77.0.11
 
-Writes ca.pem (and ca.key: keep it off the UAVs), leader.{pem,key}, follower-N.{pem,key} and
-router.{pem,key}; keys readable by their owner only. Each node then flies with `--secure DIR`
+Writes ca.pem (and ca.key: keep it off the UAVs), leader.{pem,key}, follower-N.{pem,key},
+router.{pem,key} and replayer.{pem,key} (`skyseg-edge replay --secure`; `--no-replayer`: a swarm
+that allows no replay); keys readable by their owner only. Each node then flies with `--secure DIR`
 (its own files picked by its role and id). Every certificate names loopback; `--host` adds the
 addresses a node listens on elsewhere. See docs/security.md.
 """
@@ -31,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="folder to write the identities into")
     parser.add_argument("--host", type=_host, action="append", default=[], metavar="NODE=ADDRESS",
                         help="an address (IP or DNS name) NODE listens on besides loopback (repeatable)")
+    parser.add_argument("--no-replayer", dest="replayer", action="store_false",
+                        help="issue no replayer identity: nobody can replay a recording into this swarm")
     parser.add_argument("--valid-days", type=non_negative_int, default=30, help="validity (default: %(default)s days)")
 
 
@@ -40,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     hosts: dict[str, list[str]] = {}
     for node, address in args.host:
         hosts.setdefault(node, []).append(address)
-    nodes = issue_swarm(args.out, swarm=args.swarm, followers=args.followers, hosts=hosts, valid_days=args.valid_days)
+    nodes = issue_swarm(args.out, swarm=args.swarm, followers=args.followers, hosts=hosts, valid_days=args.valid_days,
+                        replayer=args.replayer)
     print(f"wrote the CA and {len(nodes)} identities ({', '.join(nodes)}) to {args.out}")
     return 0

@@ -4,9 +4,9 @@ By default the messages the recording node received are replayed (--direction se
 sent), at the pace they were recorded (--pace fast: as fast as possible; --pace answer: each
 recorded result when a live leader asks for its frame and follower). The replayer holds the
 liveliness tokens of the nodes it stands in for, and connects like a follower (by default to a
-leader on tcp/127.0.0.1:7447). Into a mutually authenticated swarm it connects with a
-follower's identity (--secure DIR, --identity follower-N: by default the first follower the
-recording names).
+leader on tcp/127.0.0.1:7447). Into a mutually authenticated swarm it connects with the
+swarm's replayer identity (--secure DIR: DIR/replayer.pem), which the access list lets replay
+followers' results, BN statistics and tokens, and nothing a leader sends (docs/security.md).
 
 Example (a leader re-run against the results a mission's leader received):
   skyseg-edge leader --followers 3 --frames 20 --out runs/rerun &
@@ -31,9 +31,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replay what the recording node received or what it sent (default: %(default)s)")
     parser.add_argument("--wait-s", type=positive_float, default=60.0,
                         help="seconds to wait for a subscriber (or, with --pace answer, a leader) (default: %(default)s)")
-    parser.add_argument("--identity", metavar="follower-N",
-                        help="with --secure: whose identity of DIR the replayer connects with "
-                             "(default: the first follower the recording names)")
     add_zenoh_arguments(parser)
 
 
@@ -47,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.recording.reader import Recording, RecordingError
     from skyseg_edge.recording.recorder import RecordingUnavailable
     from skyseg_edge.recording.replay import ReplayError, replay
+    from skyseg_edge.certs import REPLAYER, identity_files
     from skyseg_edge.transport import FOLLOWER, stop_on_signals
     from skyseg_edge.transport import keys
     from skyseg_edge.transport.options import zenoh_settings
@@ -56,22 +54,20 @@ def run(args: argparse.Namespace) -> int:
         recording = Recording(args.recording)
     except (RecordingError, RecordingUnavailable) as error:
         raise CommandError(str(error)) from None
-    if args.secure:  # zenoh_settings picks the follower identity of --id
-        identity = args.identity or min((m.sender for m in recording.wire_messages() if m.sender != "leader"),
-                                        default="follower-1")
-        role, _, number = identity.partition("-")
-        if role != FOLLOWER or not number.isdigit():
-            raise UsageError("--identity", f"expected follower-N, got {identity!r}")
-        args.id = int(number)
-        # The swarm's access list, as its nodes carry it: its name and followers from the recording.
-        args.swarm = recording.swarm
-        args.followers = max((max(keys.parse_key(m.key).ids, default=0) for m in recording.wire_messages()),
-                             default=args.id)
-        if not Path(args.secure, f"{identity}.pem").is_file():
-            raise UsageError("--secure", f"no identity of {identity} in {args.secure}")
+    # The swarm's access list, as its nodes carry it (secure: --secure or SKYSEG_ZENOH_SECURE):
+    # its name and followers from the recording.
+    args.swarm = recording.swarm
+    args.followers = max((max(keys.parse_key(m.key).ids, default=0) for m in recording.wire_messages()), default=1)
+    if args.secure:
+        if not identity_files(args.secure, REPLAYER).certificate.is_file():
+            raise UsageError("--secure", f"no {REPLAYER} identity in {args.secure} (issued by `skyseg-edge certs` "
+                                         "unless --no-replayer)")
+        if any(m.msg_type == "patch_request" for m in recording.wire_messages(args.direction)):
+            raise CommandError(f"{args.recording} holds {args.direction} patch requests: a secure swarm grants the "
+                               f"{REPLAYER} no patch requests and not the leader's token (docs/security.md)")
     with recording, stop_on_signals() as stop:
         try:
-            session = ReplaySession(zenoh_settings(args, FOLLOWER), swarm=recording.swarm)
+            session = ReplaySession(zenoh_settings(args, FOLLOWER, identity=REPLAYER), swarm=recording.swarm)
         except ConnectionError as error:
             raise CommandError(str(error)) from None
         with session:

@@ -26,6 +26,19 @@ The table (`ACCESS_TABLE`): one row per message kind and role. `{swarm}` is the 
     holder        any       query       {swarm}/holder/{role}/{id} (a newer holder of its id?)
     report        follower  reply       {swarm}/report/{id}        (its counters, at the mission's end)
     report        leader    query       {swarm}/report/*           (every follower's counters)
+    result        replayer  put         {swarm}/result/*           (recorded results, any follower's)
+    bnstats       replayer  put         {swarm}/bnstats/*/*        (recorded statistics, any pair's)
+    alive         replayer  token       {swarm}/alive/follower/*   (the followers it stands in for)
+    alive         replayer  watch       {swarm}/alive/*/*          (--pace answer: when the leader leaves)
+    patch         replayer  subscribe   {swarm}/patch/*            (--pace answer: what the leader asks)
+
+`any` is a member's role (leader, follower). The replayer (`skyseg-edge replay --secure`,
+certificate `replayer`) is an identity of its own, granted what it needs to replay followers:
+their results, their BN statistics and their tokens, and to hear the leader's requests it
+answers. It may not put patch requests, declare the leader's token, or answer or ask any query:
+a follower's recording (the requests it received) cannot be replayed into a secure swarm. Its
+rows are in every node's list; they grant nothing where no `replayer` certificate was issued
+(`skyseg-edge certs --no-replayer`).
 
 A new message kind adds its rows here and nothing else: for a query, `query` for the asking
 role and `reply` for the answering one.
@@ -56,7 +69,7 @@ from __future__ import annotations
 import json
 from typing import NamedTuple
 
-from skyseg_edge.certs import ROUTER
+from skyseg_edge.certs import REPLAYER, ROUTER
 from skyseg_edge.transport import keys
 
 PUT = "put"
@@ -67,7 +80,7 @@ TOKEN = "token"
 WATCH = "watch"
 ASK = "ask"
 ACTIONS = (PUT, SUBSCRIBE, QUERY, REPLY, TOKEN, WATCH, ASK)
-#: A row for every role.
+#: A row for every member's role (`keys.ROLES`: the leader and the followers, not the replayer).
 ANY_ROLE = "any"
 
 INGRESS = "ingress"
@@ -100,6 +113,11 @@ ACCESS_TABLE: tuple[Grant, ...] = (
     Grant(keys.HOLDER, ANY_ROLE, QUERY, ("{swarm}/holder/{role}/{id}",)),
     Grant(keys.REPORT, keys.FOLLOWER, REPLY, ("{swarm}/report/{id}",)),
     Grant(keys.REPORT, keys.LEADER, QUERY, ("{swarm}/report/*",)),
+    Grant(keys.RESULT, REPLAYER, PUT, ("{swarm}/result/*",)),
+    Grant(keys.BNSTATS, REPLAYER, PUT, ("{swarm}/bnstats/*/*",)),
+    Grant(keys.ALIVE, REPLAYER, TOKEN, ("{swarm}/alive/follower/*",)),
+    Grant(keys.ALIVE, REPLAYER, WATCH, ("{swarm}/alive/*/*",)),
+    Grant(keys.PATCH, REPLAYER, SUBSCRIBE, ("{swarm}/patch/*",)),
 )
 
 #: Zenoh's message names that an action of a peer's row allows, per flow (module docstring).
@@ -121,32 +139,35 @@ def _check_table(table: tuple[Grant, ...]) -> None:
     for grant in table:
         if grant.action not in ACTIONS:
             raise ValueError(f"access table: unknown action {grant.action!r} (one of {ACTIONS})")
-        if grant.role not in (*keys.ROLES, ANY_ROLE):
+        if grant.role not in (*keys.ROLES, ANY_ROLE, REPLAYER):
             raise ValueError(f"access table: unknown role {grant.role!r}")
 
 
 def node_keys(swarm: str, role: str, node_id: int, action: str,
               table: tuple[Grant, ...] = ACCESS_TABLE) -> list[str]:
-    """The key expressions on which the node `role`/`node_id` may do `action`."""
-    keys.node_name(role, node_id)  # validates both
+    """The key expressions on which the node `role`/`node_id` (or the `REPLAYER`) may do `action`."""
+    if role != REPLAYER:
+        keys.node_name(role, node_id)  # validates both
     found = []
     for grant in table:
-        if grant.action == action and grant.role in (role, ANY_ROLE):
+        if grant.action == action and (grant.role == role or (grant.role == ANY_ROLE and role in keys.ROLES)):
             found += [template.format(swarm=keys.validate_swarm(swarm), id=node_id, role=role)
                       for template in grant.key_exprs]
     return list(dict.fromkeys(found))
 
 
-def _members(followers: int) -> list[tuple[str, str, int]]:
-    """(node name, role, id) of every member of a swarm of `followers` followers."""
+def _subjects(followers: int) -> list[tuple[str, str, int]]:
+    """(certificate name, role, id) of every member of a swarm of `followers` followers, and
+    of the replayer."""
     return [(keys.LEADER, keys.LEADER, keys.LEADER_ID),
-            *((keys.node_name(keys.FOLLOWER, i), keys.FOLLOWER, i) for i in range(1, followers + 1))]
+            *((keys.node_name(keys.FOLLOWER, i), keys.FOLLOWER, i) for i in range(1, followers + 1)),
+            (REPLAYER, REPLAYER, 0)]
 
 
 def access_control(swarm: str, followers: int, table: tuple[Grant, ...] = ACCESS_TABLE) -> dict:
     """Zenoh's `access_control` section for a swarm of the leader and followers 1..`followers`
-    (and a router): enabled, deny by default, one subject per node by certificate common name,
-    the table's rules for each (module docstring)."""
+    (and a router and the replayer): enabled, deny by default, one subject per node by
+    certificate common name, the table's rules for each (module docstring)."""
     _check_table(table)
     if isinstance(followers, bool) or not isinstance(followers, int) or followers < 0:
         raise ValueError(f"followers must be a non-negative integer, got {followers!r}")
@@ -172,7 +193,7 @@ def access_control(swarm: str, followers: int, table: tuple[Grant, ...] = ACCESS
         return allowed
 
     everything: dict[str, dict[str, list[str]]] = {INGRESS: {}, EGRESS: {}}
-    for name, role, node_id in _members(followers):
+    for name, role, node_id in _subjects(followers):
         allowed = grants_of(role, node_id)
         ids = []
         for flow in (INGRESS, EGRESS):

@@ -44,17 +44,18 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
                             "keys by the access list (default: plain TCP, no access control)")
 
 
-def zenoh_settings(args: argparse.Namespace, role: str) -> ZenohSettings:
+def zenoh_settings(args: argparse.Namespace, role: str, identity: str | None = None) -> ZenohSettings:
     """The node's Zenoh settings: role defaults < config file < environment < command line.
 
-    The role defaults (module docstring) apply only where no config file decides."""
+    The role defaults (module docstring) apply only where no config file decides. Secure, the
+    node's identity is its node name's, or `identity`'s (the replayer's: `certs.REPLAYER`)."""
     settings = ZenohSettings.from_env().with_overrides(
         mode=args.zenoh_mode, listen=args.listen, connect=args.connect, config_file=args.zenoh_config,
     )
     protocol = "tcp"
     identity_dir = getattr(args, "secure", None) or settings.identity_dir
     if identity_dir:
-        node = node_name(role, getattr(args, "id", LEADER_ID) if role == FOLLOWER else LEADER_ID)
+        node = identity or node_name(role, getattr(args, "id", LEADER_ID) if role == FOLLOWER else LEADER_ID)
         settings = dataclasses.replace(settings, tls=identity_files(identity_dir, node),
                                        access_control=access_control(args.swarm, args.followers))
         protocol = "tls"
