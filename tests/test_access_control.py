@@ -135,3 +135,46 @@ def test_a_query_row_lets_only_the_replying_role_answer(tmp_path):
     finally:
         for opened in reversed(sessions):
             opened.close()
+
+
+def test_a_session_with_the_replayers_certificate_gets_through_only_what_it_was_granted(tmp_path):
+    """Real sessions: a session with the replayer's certificate that enforces nothing itself
+    puts a result and a patch request and declares a follower's and the leader's tokens; the
+    leader (with the access list) gets the result and the follower's token only."""
+    import time
+
+    import zenoh
+
+    from skyseg_edge.certs import issue_swarm
+    from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
+
+    issue_swarm(tmp_path, swarm="skyseg", followers=2)
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
+    leader = zenoh.open(ZenohSettings(listen=(endpoint,), tls=identity_files(tmp_path, "leader"),
+                                      access_control=access_control("skyseg", 2)).to_zenoh_config())
+    try:
+        got, tokens = [], []
+        subscribers = [leader.declare_subscriber(key, lambda s: got.append(str(s.key_expr)))
+                       for key in ("skyseg/patch/*", "skyseg/result/*")]
+        subscribers.append(leader.liveliness().declare_subscriber("skyseg/alive/*/*",
+                                                                  lambda s: tokens.append(str(s.key_expr))))
+        replayer = zenoh.open(ZenohSettings(connect=(endpoint,), tls=identity_files(tmp_path, "replayer"))
+                              .to_zenoh_config())
+        try:
+            declared = [replayer.liveliness().declare_token(key)
+                        for key in ("skyseg/alive/follower/1", "skyseg/alive/leader/0")]
+            time.sleep(1)
+            for _ in range(10):
+                replayer.put("skyseg/result/2", b"x")
+                replayer.put("skyseg/patch/1", b"x")
+                time.sleep(0.05)
+            time.sleep(1)
+            for token in declared:
+                token.undeclare()
+        finally:
+            replayer.close()
+    finally:
+        leader.close()
+    assert "skyseg/result/2" in got, "nothing got through: the test proves nothing"
+    assert "skyseg/patch/1" not in got
+    assert "skyseg/alive/follower/1" in tokens and "skyseg/alive/leader/0" not in tokens

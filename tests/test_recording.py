@@ -7,6 +7,7 @@ import hashlib
 import json
 import subprocess
 import sys
+import time
 
 import cv2
 import numpy as np
@@ -17,7 +18,7 @@ from skyseg_edge.protocol import BnStats, PatchRequest, RefinementResult, decode
 from skyseg_edge.recording import follower_recording_path, schemas
 from skyseg_edge.recording.reader import Recording
 from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
-from swarm_support import random_weights, skyseg, start, stop_all
+from swarm_support import random_weights, skyseg, start, stop_all, wait_for
 
 mcap_reader = pytest.importorskip("mcap.reader")
 
@@ -150,18 +151,19 @@ def test_the_viewer_channels_are_foxglove_schemas_and_the_fused_image_is_the_fus
 
 
 def test_replaying_a_missions_results_into_a_fresh_leader_gives_its_fused_maps_bit_for_bit(recorded, weights, tmp_path):
-    """Plain TCP: under a secure swarm's access list one identity may put only its own
-    follower's results, and a replayer has none of its own yet (docs/recording.md)."""
+    """Into the secure swarm, with the replayer's identity the swarm's `certs` issued: the
+    access list lets it put every follower's results and hold their tokens."""
     leader_weights, _ = weights
-    endpoint = loopback_endpoint(free_loopback_ports(1)[0])
+    certs = recorded / "certs"
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
     out = tmp_path / "rerun"
     leader = start(skyseg("leader", "--followers", str(FOLLOWERS), "--frames", str(FRAMES), "--out", str(out),
-                          "--quiet", "--no-pictures", "--listen", endpoint,
+                          "--quiet", "--no-pictures", "--listen", endpoint, "--secure", str(certs),
                           "--leader-weights", str(leader_weights)),
                    tmp_path / "leader.log")
     try:
         replayed = subprocess.run(skyseg("replay", str(recorded / "mission.mcap"), "--pace", "answer",
-                                         "--connect", endpoint, "--wait-s", "120"),
+                                         "--connect", endpoint, "--secure", str(certs), "--wait-s", "120"),
                                   capture_output=True, text=True, timeout=240)
         assert replayed.returncode == 0, replayed.stdout + replayed.stderr
         assert leader.wait(timeout=60) == 0, (tmp_path / "leader.log").read_text()
@@ -172,9 +174,103 @@ def test_replaying_a_missions_results_into_a_fresh_leader_gives_its_fused_maps_b
     rerun = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert [r["fused_sha256"] for r in rerun] == [r["fused_sha256"] for r in original]
     assert not any(r["degraded"] for r in rerun)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["secure"] is True and not summary["malformed"] and not summary["rejected"]
     # The recording of the original leader decodes to the same results the rerun fused.
     with Recording(recorded / "mission.mcap") as recording:
         assert recording.node == "leader" and recording.mission["followers"] == FOLLOWERS
+    # What a leader sends, the replayer may not: a follower's recording (its requests) is refused.
+    refused = subprocess.run(skyseg("replay", str(follower_recording_path(recorded / "mission.mcap", 1)),
+                                    "--secure", str(certs), "--connect", endpoint),
+                             capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 1 and "grants the replayer no patch requests" in refused.stderr, refused.stderr
+
+
+class Listener:
+    """A plain Zenoh session on a free loopback port that keeps every sample on `key_expr` with
+    its arrival time (monotonic s); close it."""
+
+    def __init__(self, key_expr: str):
+        import zenoh
+
+        from skyseg_edge.transport import ZenohSettings
+
+        self.endpoint = loopback_endpoint(free_loopback_ports(1)[0])
+        self.samples: list[tuple[float, str, bytes]] = []
+        self._session = zenoh.open(ZenohSettings(listen=(self.endpoint,)).to_zenoh_config())
+        self._subscriber = self._session.declare_subscriber(key_expr, lambda sample: self.samples.append(
+            (time.monotonic(), str(sample.key_expr), sample.payload.to_bytes())))
+
+    def span_s(self) -> float:
+        return self.samples[-1][0] - self.samples[0][0]
+
+    def close(self) -> None:
+        self._session.close()
+
+
+def _replay(*args: str) -> str:
+    completed = subprocess.run(skyseg("replay", *args, "--wait-s", "60"), capture_output=True, text=True, timeout=180)
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    return completed.stdout
+
+
+def test_replay_keeps_the_recorded_pace_and_fast_does_not_wait_and_sent_puts_what_the_node_sent(recorded):
+    """`--pace recorded`: the leader's received results come out spread as they were logged;
+    `--pace fast --direction sent`: follower 1's own results and BN statistics, byte for byte,
+    one after the other."""
+    with Recording(recorded / "mission.mcap") as recording:
+        results = list(recording.wire_messages("received"))
+    with Recording(follower_recording_path(recorded / "mission.mcap", 1)) as recording:
+        sent = list(recording.wire_messages("sent"))
+    recorded_span_s = (results[-1].log_time_ns - results[0].log_time_ns) / 1e9
+    sent_span_s = (sent[-1].log_time_ns - sent[0].log_time_ns) / 1e9
+    assert recorded_span_s > 1.0 and sent_span_s > 1.0, "a span too short to tell the paces apart"
+    listener = Listener("skyseg/**")
+    try:
+        out = _replay(str(recorded / "mission.mcap"), "--pace", "recorded", "--connect", listener.endpoint)
+        wait_for(lambda: len(listener.samples) == len(results), 30, "the replayed results")
+        assert f"result {len(results)}" in out
+        assert [(k, p) for _, k, p in listener.samples] == [(m.key, m.payload) for m in results]
+        assert listener.span_s() >= recorded_span_s - 0.3, (listener.span_s(), recorded_span_s)
+        listener.samples.clear()
+        out = _replay(str(follower_recording_path(recorded / "mission.mcap", 1)), "--pace", "fast",
+                      "--direction", "sent", "--connect", listener.endpoint)
+        wait_for(lambda: len(listener.samples) == len(sent), 30, "the replayed sent messages")
+    finally:
+        listener.close()
+    assert "follower-1's sent messages" in out and f"result {FRAMES}" in out
+    assert {m.key for m in sent} == {"skyseg/result/1", "skyseg/bnstats/2/1"}
+    assert [(k, p) for _, k, p in listener.samples] == [(m.key, m.payload) for m in sent]
+    assert listener.span_s() < min(0.5, sent_span_s / 2), (listener.span_s(), sent_span_s)
+
+
+def test_a_fresh_follower_fed_a_followers_recording_answers_with_the_recorded_results(recorded, weights, tmp_path):
+    """Follower 1's received requests and peer statistics, replayed (plain TCP: the replayer
+    may not put patch requests into a secure swarm) into a fresh follower 1 with the mission's
+    options: its results are the recorded ones, labels and probabilities bit for bit (its BN
+    adaptation sees the same statistics in the same frames: it waits for its peers')."""
+    _, follower_weights = weights
+    path = follower_recording_path(recorded / "mission.mcap", 1)
+    with Recording(path) as recording:
+        expected = [decode(m.payload, expected_type=RefinementResult).message
+                    for m in recording.wire_messages("sent") if m.msg_type == RefinementResult.MSG_TYPE]
+    listener = Listener("skyseg/result/1")
+    follower_endpoint = loopback_endpoint(free_loopback_ports(1)[0])
+    follower = start(skyseg("follower", "--id", "1", "--followers", str(FOLLOWERS),
+                            "--listen", follower_endpoint, "--connect", listener.endpoint,
+                            "--follower-weights", str(follower_weights)), tmp_path / "follower.log")
+    try:
+        _replay(str(path), "--pace", "fast", "--connect", f"{listener.endpoint},{follower_endpoint}")
+        wait_for(lambda: len(listener.samples) >= FRAMES or follower.poll() is not None, 120, "the fresh results")
+        assert follower.poll() is None, (tmp_path / "follower.log").read_text()[-2000:]
+    finally:
+        stop_all([follower])
+        listener.close()
+    answers = [decode(payload, expected_type=RefinementResult).message for _, _, payload in listener.samples]
+    assert [(a.frame_id, a.patch) for a in answers] == [(e.frame_id, e.patch) for e in expected]
+    for answer, original in zip(answers, expected):
+        assert np.array_equal(answer.labels, original.labels), answer.frame_id
+        assert np.array_equal(answer.probabilities, original.probabilities), answer.frame_id
 
 
 def test_a_recording_that_is_not_one_is_one_error_line(tmp_path):
