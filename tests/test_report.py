@@ -38,14 +38,14 @@ class Page(HTMLParser):
 
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory):
-    """An L-F mission, its second frame's record then marked as the leader marks a frame whose
-    result missed its deadline (a missed deadline is not reproducible in a test), and an
-    evaluation and a bench result beside it."""
+    """An L-F mission over wifi-a2a, its second frame's record then marked as the leader marks a
+    frame whose result missed its deadline (a missed deadline is not reproducible in a test),
+    and an evaluation and a bench result beside it."""
     out = tmp_path_factory.mktemp("mission")
     leader, follower = random_weights(tmp_path_factory.mktemp("weights"))
     completed = subprocess.run(
         skyseg("swarm", "--followers", "1", "--frames", str(FRAMES), "--out", str(out), "--quiet", "--insecure",
-               "--leader-weights", str(leader), "--follower-weights", str(follower)),
+               "--leader-weights", str(leader), "--follower-weights", str(follower), "--link", "wifi-a2a"),
         capture_output=True, text=True, timeout=240)
     assert completed.returncode == 0, completed.stdout + completed.stderr
     # The second frame marked degraded, as the leader marks a frame whose result missed its deadline.
@@ -82,7 +82,8 @@ def test_the_page_needs_no_network_to_be_viewed(page):
 def test_the_page_has_the_summary_latency_on_both_clocks_bytes_per_link_and_the_results(mission, page):
     summary = json.loads((mission / "summary.json").read_text())
     text = " ".join(Page(page).text)
-    for heading in ("Summary", "Classes", "Latency per stage", "Bytes per link", "Frames", "Evaluation and bench results"):
+    for heading in ("Summary", "Classes", "Latency per stage", "Bytes per link", "Radio air time", "Frames",
+                    "Evaluation and bench results"):
         assert heading in text
     assert page.count("<svg") == 3, "the stage, frame and link charts, inline"
     for stage in summary["latency_ms"]:
@@ -105,6 +106,18 @@ def test_the_gallery_shows_every_frame_with_its_cells_and_marks_the_degraded_one
     text = " ".join(parsed.text)
     assert text.count("DEGRADED") == 1 and "follower 1: cell" in text and "missing" in text
     assert '<a href="#frame-1">1</a>' in page
+
+
+def test_the_radio_table_is_the_missions_busy_time_over_all_its_windows():
+    from skyseg_edge.report.page import radio_rows
+
+    def record(window_ms, busy_ms):
+        return {"radio": {"link_profile": "wifi-a2a", "window_device_ms": window_ms, "channels": [
+            {"channel": "radio leader", "busy_ms": busy_ms, "busy_fraction": busy_ms / window_ms}]}}
+
+    # 900 busy ms over 1000 and 100 over 3000: 1000 / 4000 = 0.25, where the mean of the fractions is 0.4667.
+    assert radio_rows([record(1000.0, 900.0), record(3000.0, 100.0)]) == [["radio leader", 1000.0, 0.25, 0.9]]
+    assert radio_rows([{"radio": {}}, {}]) == []
 
 
 def test_a_folder_without_a_mission_is_one_error_line(tmp_path):

@@ -2,7 +2,8 @@
 
 Sections: the summary (frames, complete / degraded, followers, mIoU, late and refused messages,
 the mission's configuration), IoU per class with the class legend, per-stage latency on both
-clocks (chart and table) and every frame's end-to-end latency, bytes per link, the frame gallery
+clocks (chart and table) and every frame's end-to-end latency, bytes per link, the radio's
+air time (where the link model kept it busy), the frame gallery
 (each frame's picture, its followers' cells in their colours, degraded frames marked), and the
 evaluation and bench results found in the folder (`skyseg-edge eval --json RUN_DIR/eval.json`,
 `python -m bench ... --out RUN_DIR/bench`). A part the folder does not hold is left out; a
@@ -166,6 +167,32 @@ def _links_section(summary: dict | None) -> str:
             + _table(["link", "messages sent", "payload bytes sent", "payload bytes received"], rows))
 
 
+def radio_rows(records: list[dict]) -> list[list[object]]:
+    """[channel, busy device ms, busy fraction over the mission, busy fraction of the busiest
+    frame] for every radio channel of the leader's frame records (`radio`,
+    emulation/airtime.py): the mission's fraction is all busy time over all the windows' device
+    time (the windows tile the mission), not a mean of the frames' fractions."""
+    window_ms = sum(r.get("radio", {}).get("window_device_ms", 0.0) for r in records)
+    channels: dict[str, list[float]] = {}
+    for record in records:
+        for channel in record.get("radio", {}).get("channels", []):
+            row = channels.setdefault(channel["channel"], [0.0, 0.0])
+            row[0] += channel["busy_ms"]
+            row[1] = max(row[1], channel["busy_fraction"])
+    return [[name, round(busy, 1), round(busy / window_ms, 4) if window_ms > 0 else 0.0, round(peak, 4)]
+            for name, (busy, peak) in sorted(channels.items())]
+
+
+def _radio_section(records: list[dict]) -> str:
+    rows = radio_rows(records)
+    if not rows:
+        return ""
+    profile = next((r["radio"]["link_profile"] for r in records if r.get("radio")), "")
+    return (f"<h2>Radio air time</h2><p>The leader's channels under link {_e(profile)}: the fraction of device "
+            "time a message was on the air (the leader's own radio or the swarm's channel where the link shares "
+            "one).</p>" + _table(["channel", "busy device ms", "busy over the mission", "busiest frame"], rows))
+
+
 def _gallery_section(run_dir: Path, records: list[dict], class_names: list[str]) -> str:
     text = "<h2>Frames</h2>" + class_legend(class_names)
     text += "<p>Each frame: leader image | coarse | fused | ground truth, the selected cells in their follower's colour.</p>"
@@ -245,7 +272,7 @@ def build_report(run_dir: str | Path) -> str:
             f"<p>{len(records)} frames" + (f", degraded: " + ", ".join(f'<a href="#frame-{f}">{f}</a>' for f in degraded)
                                            if degraded else ", none degraded") + "</p>",
             _summary_section(summary, records), _classes_section(summary, class_names),
-            _latency_section(summary, records), _links_section(summary),
+            _latency_section(summary, records), _links_section(summary), _radio_section(records),
             _gallery_section(run_dir, records, class_names), _results_section(run_dir)]
     return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>'
             f"<style>{STYLE}</style></head><body>{''.join(body)}</body></html>\n")
