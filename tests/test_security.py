@@ -33,7 +33,7 @@ def test_certs_issues_a_ca_and_one_identity_per_node_with_private_keys(tmp_path)
     completed = subprocess.run(skyseg("certs", "--followers", "2", "--out", str(tmp_path),
                                       "--host", "follower-1=10.77.0.21"), capture_output=True, text=True, timeout=60)
     assert completed.returncode == 0, completed.stderr
-    for node in ("leader", "follower-1", "follower-2", "router"):
+    for node in ("leader", "follower-1", "follower-2", "router", "replayer"):
         files = identity_files(tmp_path, node)
         assert common_name(files.certificate) == node
         assert stat.S_IMODE(files.private_key.stat().st_mode) == 0o600
@@ -44,6 +44,10 @@ def test_certs_issues_a_ca_and_one_identity_per_node_with_private_keys(tmp_path)
         .extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert "10.77.0.21" in [str(ip) for ip in names.get_values_for_type(x509.IPAddress)]
     assert not (tmp_path / "follower-3.pem").exists()
+    completed = subprocess.run(skyseg("certs", "--followers", "1", "--out", str(tmp_path / "no-replay"),
+                                      "--no-replayer"), capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 0 and "replayer" not in completed.stdout, completed.stderr
+    assert (tmp_path / "no-replay" / "router.pem").exists() and not (tmp_path / "no-replay" / "replayer.pem").exists()
 
 
 @pytest.mark.slow
