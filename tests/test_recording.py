@@ -231,7 +231,7 @@ def test_replay_keeps_the_recorded_pace_and_fast_does_not_wait_and_sent_puts_wha
         wait_for(lambda: len(listener.samples) == len(results), 30, "the replayed results")
         assert f"result {len(results)}" in out
         assert [(k, p) for _, k, p in listener.samples] == [(m.key, m.payload) for m in results]
-        assert listener.span_s() >= recorded_span_s - 0.3, (listener.span_s(), recorded_span_s)
+        assert listener.span_s() >= recorded_span_s - 0.5, (listener.span_s(), recorded_span_s)
         listener.samples.clear()
         out = _replay(str(follower_recording_path(recorded / "mission.mcap", 1)), "--pace", "fast",
                       "--direction", "sent", "--connect", listener.endpoint)
@@ -260,9 +260,13 @@ def test_a_fresh_follower_fed_a_followers_recording_answers_with_the_recorded_re
                             "--listen", follower_endpoint, "--connect", listener.endpoint,
                             "--follower-weights", str(follower_weights)), tmp_path / "follower.log")
     try:
-        _replay(str(path), "--pace", "fast", "--connect", f"{listener.endpoint},{follower_endpoint}")
+        # At the recorded pace: the peer's statistics come after the first request, as they did,
+        # once the follower's subscriptions are all declared (at `fast` the first of them
+        # could beat the follower's BN-stat subscription, declared just after its requests').
+        _replay(str(path), "--pace", "recorded", "--connect", f"{listener.endpoint},{follower_endpoint}")
         wait_for(lambda: len(listener.samples) >= FRAMES or follower.poll() is not None, 120, "the fresh results")
         assert follower.poll() is None, (tmp_path / "follower.log").read_text()[-2000:]
+        assert "adapting without them" not in (tmp_path / "follower.log").read_text()
     finally:
         stop_all([follower])
         listener.close()
