@@ -46,14 +46,26 @@ def test_the_section_denies_by_default_and_names_each_member_by_its_certificate(
     section = access_control("skyseg", 2)
     assert section["enabled"] is True and section["default_permission"] == "deny"
     assert [s["cert_common_names"] for s in section["subjects"]] == [["leader"], ["follower-1"], ["follower-2"],
-                                                                     ["router"]]
+                                                                     ["replayer"], ["router"]]
 
 
 def test_a_router_may_relay_what_any_row_grants_and_nothing_else():
     section = access_control("skyseg", 2)
     assert allowed(section, "router", "ingress", "put") == sorted(
-        ["skyseg/patch/*", "skyseg/result/1", "skyseg/bnstats/*/1", "skyseg/result/2", "skyseg/bnstats/*/2"])
+        ["skyseg/patch/*", "skyseg/result/1", "skyseg/bnstats/*/1", "skyseg/result/2", "skyseg/bnstats/*/2",
+         "skyseg/result/*", "skyseg/bnstats/*/*"])  # the last two: the replayer's
     assert allowed(section, "router", "ingress", "delete") == []
+
+
+def test_the_replayer_may_replay_followers_but_never_speak_for_the_leader():
+    section = access_control("skyseg", 3)
+    assert allowed(section, "replayer", "ingress", "put") == ["skyseg/bnstats/*/*", "skyseg/result/*"]
+    assert allowed(section, "replayer", "ingress", "liveliness_token") == ["skyseg/alive/follower/*"]
+    assert allowed(section, "replayer", "ingress", "declare_subscriber") == ["skyseg/patch/*"]
+    assert allowed(section, "replayer", "egress", "put") == ["skyseg/patch/*"]
+    for message in ("query", "reply", "declare_queryable", "liveliness_query", "delete"):
+        assert allowed(section, "replayer", "ingress", message) == [], message
+    assert "skyseg/result/*" in allowed(section, "router", "ingress", "put"), "the router relays the replayer too"
 
 
 def test_a_new_message_kind_is_one_more_row():
@@ -69,7 +81,7 @@ def test_a_bad_row_or_swarm_is_refused():
     with pytest.raises(ValueError, match="unknown action"):
         access_control("skyseg", 2, (Grant("x", LEADER, "publish", ("{swarm}/x",)),))
     with pytest.raises(ValueError, match="unknown role"):
-        access_control("skyseg", 2, (Grant("x", "replayer", PUT, ("{swarm}/x",)),))
+        access_control("skyseg", 2, (Grant("x", "ground-station", PUT, ("{swarm}/x",)),))
     with pytest.raises(ValueError, match="must not contain"):
         access_control("sky/seg", 2)
 
@@ -123,3 +135,46 @@ def test_a_query_row_lets_only_the_replying_role_answer(tmp_path):
     finally:
         for opened in reversed(sessions):
             opened.close()
+
+
+def test_a_session_with_the_replayers_certificate_gets_through_only_what_it_was_granted(tmp_path):
+    """Real sessions: a session with the replayer's certificate that enforces nothing itself
+    puts a result and a patch request and declares a follower's and the leader's tokens; the
+    leader (with the access list) gets the result and the follower's token only."""
+    import time
+
+    import zenoh
+
+    from skyseg_edge.certs import issue_swarm
+    from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
+
+    issue_swarm(tmp_path, swarm="skyseg", followers=2)
+    endpoint = loopback_endpoint(free_loopback_ports(1)[0], "tls")
+    leader = zenoh.open(ZenohSettings(listen=(endpoint,), tls=identity_files(tmp_path, "leader"),
+                                      access_control=access_control("skyseg", 2)).to_zenoh_config())
+    try:
+        got, tokens = [], []
+        subscribers = [leader.declare_subscriber(key, lambda s: got.append(str(s.key_expr)))
+                       for key in ("skyseg/patch/*", "skyseg/result/*")]
+        subscribers.append(leader.liveliness().declare_subscriber("skyseg/alive/*/*",
+                                                                  lambda s: tokens.append(str(s.key_expr))))
+        replayer = zenoh.open(ZenohSettings(connect=(endpoint,), tls=identity_files(tmp_path, "replayer"))
+                              .to_zenoh_config())
+        try:
+            declared = [replayer.liveliness().declare_token(key)
+                        for key in ("skyseg/alive/follower/1", "skyseg/alive/leader/0")]
+            time.sleep(1)
+            for _ in range(10):
+                replayer.put("skyseg/result/2", b"x")
+                replayer.put("skyseg/patch/1", b"x")
+                time.sleep(0.05)
+            time.sleep(1)
+            for token in declared:
+                token.undeclare()
+        finally:
+            replayer.close()
+    finally:
+        leader.close()
+    assert "skyseg/result/2" in got, "nothing got through: the test proves nothing"
+    assert "skyseg/patch/1" not in got
+    assert "skyseg/alive/follower/1" in tokens and "skyseg/alive/leader/0" not in tokens

@@ -16,6 +16,7 @@ import threading
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 
+from skyseg_edge.emulation.link import link_name
 from skyseg_edge.transport.zenoh_log import ZenohRefusals
 
 SENT = "sent"
@@ -61,10 +62,6 @@ class _Direction:
                 for frame, links in sorted(self.by_frame_link.items())
             },
         }
-
-
-def link_name(sender: str, receiver: str) -> str:
-    return f"{sender}->{receiver}"
 
 
 class ByteCounters:
