@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-from skyseg_edge.transport.zenoh_log import ACCESS_TARGET, TLS_TARGET, ZenohRefusals
+from skyseg_edge.transport.zenoh_log import ACCESS_TARGET, TLS_TARGET, USER_RUST_LOG, ZenohRefusals
 
 ZID = "cb40fc024ad1270ec6715a8de6b4f359"
 NAMED = f"{ZID} on Interface(lo)+CertCommonName(follower-2)+Transport(Tls)+{ZID}"
@@ -84,15 +84,23 @@ def test_the_tap_passes_python_output_through_and_keeps_zenoh_lines_it_alone_ask
         "from skyseg_edge.transport.zenoh_log import ZenohLogTap, ACCESS_TARGET\n"
         "tap = ZenohLogTap.install()\n"
         "print('hello', flush=True)\n"
-        f"os.write(1, ('x TRACE ThreadId(3) ' + ACCESS_TARGET + ': {NAMED} is unauthorized to Put (ingress) on k\\n').encode())\n"
+        f"os.write(1, ('x \\x1b[35mTRACE\\x1b[0m ThreadId(3) ' + ACCESS_TARGET + ': {NAMED} is unauthorized to Put (ingress) on k\\n').encode())\n"
         "import time; time.sleep(0.5)\n"
         "import sys; print(tap.refusals.snapshot()['denied'], flush=True)\n"
         "print(os.environ['RUST_LOG'], file=sys.stderr)\n"
     )
-    environ = {k: v for k, v in os.environ.items() if k != "RUST_LOG"}
+    environ = {k: v for k, v in os.environ.items() if k not in ("RUST_LOG", USER_RUST_LOG)}
     done = subprocess.run([sys.executable, "-c", script], env=environ, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0] == "hello"
     assert lines[1:] == ["{'Put (ingress)': 1}"], "counted, and not passed on"
     assert done.stderr.strip() == f"{ACCESS_TARGET}=trace,{TLS_TARGET}=warn"
+    # A child of a tapped process (a launcher's node) inherits the tap's RUST_LOG, not the operator's.
+    inherited = {**environ, "RUST_LOG": done.stderr.strip(), USER_RUST_LOG: ""}
+    done = subprocess.run([sys.executable, "-c", script], env=inherited, capture_output=True, text=True, timeout=60)
+    assert done.stdout.splitlines()[1:] == ["{'Put (ingress)': 1}"], "the tap's own lines are still not passed on"
+    operator = {**environ, "RUST_LOG": "zenoh=info"}
+    done = subprocess.run([sys.executable, "-c", script], env=operator, capture_output=True, text=True, timeout=60)
+    assert len(done.stdout.splitlines()) == 3, "with the operator's RUST_LOG every line is passed on"
+    assert done.stderr.strip() == f"zenoh=info,{ACCESS_TARGET}=trace,{TLS_TARGET}=warn"

@@ -38,6 +38,9 @@ ACCESS_TARGET = "zenoh::net::routing::interceptor::access_control"
 TLS_TARGET = "zenoh_link_tls::unicast"
 DIRECTIVES = (f"{ACCESS_TARGET}=trace", f"{TLS_TARGET}=warn")
 
+#: Where the tap keeps the operator's own RUST_LOG ("" for none) for the processes it starts.
+USER_RUST_LOG = "SKYSEG_USER_RUST_LOG"
+
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _THREAD = re.compile(r"ThreadId\((\d+)\)")
 _CACHING = re.compile(r"ACL \((?:ingress|egress)\): caching permissions for `([^`]*)`")
@@ -121,7 +124,9 @@ class ZenohLogTap:
     def install(cls) -> ZenohLogTap:
         """The process's tap, installed on first call (before Zenoh's log is initialised)."""
         if cls._installed is None:
-            user = os.environ.get("RUST_LOG", "")
+            # The operator's RUST_LOG, kept for the node's children (a launcher's nodes), whose
+            # RUST_LOG then carries this tap's directives too.
+            user = os.environ.setdefault(USER_RUST_LOG, os.environ.get("RUST_LOG", ""))
             missing = [d for d in DIRECTIVES if d.split("=")[0] not in user]
             os.environ["RUST_LOG"] = ",".join(filter(None, [user, *missing]))
             cls._installed = cls(forward_all=bool(user))
@@ -151,6 +156,7 @@ class ZenohLogTap:
             self.refusals.read(text)
         except Exception:  # a count lost, never the node's output
             pass
-        ours = (ACCESS_TARGET in text or TLS_TARGET in text) and _LEVEL.search(text) is not None
+        plain = _ANSI.sub("", text)
+        ours = (ACCESS_TARGET in plain or TLS_TARGET in plain) and _LEVEL.search(plain) is not None
         if self.forward_all or not ours:
             os.write(self._stdout, raw)
