@@ -46,6 +46,8 @@ HEADERS = {
 HEADERS.update({f"{HONEST_FOLLOWERS}{key}": f"Followers 1-2 {header.lower()}" for key, header in list(HEADERS.items())
                 if key in ("clean", "snow", "fog", "frost", MEAN)})
 BYTE_COLUMNS = ("fusion_data_bytes", "bnstats_data_bytes")
+#: Columns of counts: integers in JSON and Markdown.
+COUNT_COLUMNS = (BN_REFUSED,)
 
 def _rounded(key: str, value):
     if isinstance(value, str):
@@ -54,6 +56,8 @@ def _rounded(key: str, value):
         return None
     if key in BYTE_COLUMNS:
         return int(round(value)) if float(value).is_integer() else value
+    if key in COUNT_COLUMNS:
+        return int(value)
     if key == "tx2_latency_ms":
         return round(value, 3)
     return round(value, PERCENT_DECIMALS)
@@ -97,6 +101,8 @@ def _cell(key: str, value) -> str:
         return "-"
     if key in BYTE_COLUMNS:
         return f"{value:,.0f}"
+    if key in COUNT_COLUMNS:
+        return f"{int(value):,}"
     if key == "tx2_latency_ms":
         return f"{value:.{LATENCY_DECIMALS}f}"
     return f"{value:.{PERCENT_DECIMALS}f}"
