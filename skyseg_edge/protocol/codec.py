@@ -8,6 +8,10 @@ The header names each array's dtype, shape, byte offset (relative to the data se
 size. The data section holds the arrays back to back, little-endian, C order, largest item size
 first, so every array starts at a multiple of its item size. Decoding builds the arrays with
 `np.frombuffer` on the payload itself: no array is copied.
+
+A result travels in the mission's wire (`--wire`): `paper` (the `result` message above) or
+`compact` (a `result_compact` message whose one array is a zstd frame, `protocol/compact.py`);
+`decode` gives the receiver a `RefinementResult` either way and says which wire it came in.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import msgpack
 import numpy as np
 
 from skyseg_edge.protocol import contents
+from skyseg_edge.protocol.compact import COMPACT_WIRE, PAPER_WIRE, WIRES, CompactResult
 from skyseg_edge.protocol.fields import as_float, as_int, as_sequence, as_text
 from skyseg_edge.protocol.messages import (
     MESSAGE_TYPES,
@@ -57,6 +62,11 @@ HEADER_FIELDS = frozenset(
 )
 ARRAY_FIELDS = frozenset({"dtype", "shape", "offset", "nbytes"})
 
+#: What travels: a message, or the compact wire form of a result.
+WireForm = Message | CompactResult
+#: Wire forms by their `msg_type`.
+WIRE_FORMS: dict[str, type[WireForm]] = {**MESSAGE_TYPES, CompactResult.MSG_TYPE: CompactResult}
+
 
 class DecodeError(ValueError):
     """A payload that is not a valid message of this schema; the message says what was wrong.
@@ -74,7 +84,8 @@ class DecodeError(ValueError):
 class Envelope:
     """A decoded payload: the header's common fields and the message.
 
-    `payload_bytes` is the whole payload (header included), `data_bytes` the arrays only.
+    `payload_bytes` is the whole payload (header included), `data_bytes` the arrays only (of a
+    compact result, its zstd frame). `wire` is the wire the message came in (`compact.WIRES`).
     """
 
     swarm: str
@@ -84,14 +95,25 @@ class Envelope:
     payload_bytes: int
     data_bytes: int
     message: Message
+    wire: str = PAPER_WIRE
 
 
-def _body_fields(cls: type[Message]) -> list[str]:
+def _body_fields(cls: type[WireForm]) -> list[str]:
     """Fields that travel in the header's `body`: all but `frame_id` and the arrays."""
     return [f.name for f in dataclasses.fields(cls) if f.name != "frame_id" and f.name not in cls.ARRAYS]
 
 
-def _packed_header(message: Message, arrays: list[np.ndarray], *, swarm: str, sender: str,
+def wire_form(message: WireForm, wire: str = PAPER_WIRE) -> WireForm:
+    """What `message` travels as in `wire`: a result in the compact wire becomes its
+    `CompactResult` (compressed here, once); everything else travels as it is."""
+    if wire not in WIRES:
+        raise ValueError(f"unknown wire {wire!r}; valid: {', '.join(WIRES)}")
+    if wire != PAPER_WIRE and isinstance(message, RefinementResult):
+        return CompactResult.from_result(message)
+    return message
+
+
+def _packed_header(message: WireForm, arrays: list[np.ndarray], *, swarm: str, sender: str,
                    sent_device_ms: float, sent_wall_ns: int) -> bytes:
     descriptors = {}
     offset = 0
@@ -120,19 +142,23 @@ def _packed_header(message: Message, arrays: list[np.ndarray], *, swarm: str, se
     return packed + bytes(-len(packed) % DATA_ALIGN_BYTES)
 
 
-def encode(message: Message, *, swarm: str, sender: str, sent_device_ms: float = 0.0,
-           sent_wall_ns: int | None = None) -> bytes:
+def encode(message: WireForm, *, swarm: str, sender: str, sent_device_ms: float = 0.0,
+           sent_wall_ns: int | None = None, wire: str = PAPER_WIRE) -> bytes:
     """One payload for `message`, sent by `sender` in `swarm`, stamped with `sent_wall_ns` on the
-    wall clock (default: now) and `sent_device_ms` on the emulated device clock."""
+    wall clock (default: now) and `sent_device_ms` on the emulated device clock; a result in
+    `wire` (a wire form from `wire_form` travels as it is)."""
+    message = wire_form(message, wire)
     arrays = [np.ascontiguousarray(getattr(message, name)) for name in message.ARRAYS]
     header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=sent_device_ms,
                             sent_wall_ns=time.time_ns() if sent_wall_ns is None else sent_wall_ns)
     return b"".join([header, *(array.data for array in arrays)])
 
 
-def encoded_size(message: Message, *, swarm: str, sender: str) -> int:
+def encoded_size(message: WireForm, *, swarm: str, sender: str, wire: str = PAPER_WIRE) -> int:
     """The payload bytes `encode` will produce, without building the payload. The size does not
-    depend on the timestamps (msgpack writes both as fixed-width 9-byte numbers)."""
+    depend on the timestamps (msgpack writes both as fixed-width 9-byte numbers). A compact
+    result is compressed to know its size: pass its `wire_form` to both to compress it once."""
+    message = wire_form(message, wire)
     arrays = [np.ascontiguousarray(getattr(message, name)) for name in message.ARRAYS]
     header = _packed_header(message, arrays, swarm=swarm, sender=sender, sent_device_ms=0.0, sent_wall_ns=time.time_ns())
     return len(header) + sum(array.nbytes for array in arrays)
@@ -182,21 +208,29 @@ def _check_keys(mapping: object, expected: frozenset[str] | set[str], what: str)
     return mapping
 
 
-def _message_class(header: dict, expected_type: type[Message] | None) -> type[Message]:
+def _message_class(header: dict, expected_type: type[Message] | None, wire: str | None) -> type[WireForm]:
     version = header["schema_version"]
     if type(version) is not int or version != SCHEMA_VERSION:
         raise DecodeError(f"unknown schema version {version!r} (this build reads {SCHEMA_VERSION})")
     msg_type = header["msg_type"]
-    if not isinstance(msg_type, str) or msg_type not in MESSAGE_TYPES:
+    if not isinstance(msg_type, str) or msg_type not in WIRE_FORMS:
         raise DecodeError(f"unknown message type {msg_type!r}")
-    cls = MESSAGE_TYPES[msg_type]
-    if expected_type is not None and cls is not expected_type:
+    cls = WIRE_FORMS[msg_type]
+    message_class = getattr(cls, "MESSAGE", cls)
+    if expected_type is not None and message_class is not expected_type:
         raise DecodeError(f"expected a {expected_type.MSG_TYPE} message, got {msg_type}")
+    if wire is not None and message_class is RefinementResult and _wire_of(cls) != wire:
+        raise DecodeError(f"a result in the {_wire_of(cls)} wire; this mission's results travel in the {wire} wire",
+                          reason="result_wire")
     return cls
 
 
+def _wire_of(cls: type[WireForm]) -> str:
+    return COMPACT_WIRE if cls is CompactResult else PAPER_WIRE
+
+
 def _array_views(
-    cls: type[Message],
+    cls: type[WireForm],
     descriptors: object,
     payload: bytes | bytearray,
     data_start: int,
@@ -242,19 +276,22 @@ def decode(
     bn_fingerprint: str | None = None,
     bn_channels: int | None = None,
     max_hw: tuple[int, int] = DEFAULT_MAX_HW,
+    wire: str | None = None,
 ) -> Envelope:
     """The message in `payload`, fully checked; raises `DecodeError` and nothing else.
 
-    `expected_type` rejects other message types. `num_classes` bounds result labels to
-    [0, num_classes). `bn_fingerprint` and `bn_channels` must match a BnStats' layout when given.
-    `max_hw` = (height, width) bounds results and requested captures. The returned arrays are
-    read-only views on `payload` (writable if `payload` is a bytearray).
+    `expected_type` rejects other message types (a compact result is a `RefinementResult`).
+    `num_classes` bounds result labels to [0, num_classes). `bn_fingerprint` and `bn_channels`
+    must match a BnStats' layout when given. `max_hw` = (height, width) bounds results and
+    requested captures. `wire` (`compact.WIRES`), when given, refuses a result in another wire
+    (reason `result_wire`). The returned arrays of a paper message are read-only views on
+    `payload` (writable if `payload` is a bytearray); a compact result's are new arrays.
     """
     if not isinstance(payload, (bytes, bytearray)):
         raise DecodeError(f"payload must be bytes, got {type(payload).__name__}")
     header, data_start = _read_header(memoryview(payload))
     _check_keys(header, HEADER_FIELDS, "header")
-    cls = _message_class(header, expected_type)
+    cls = _message_class(header, expected_type, wire)
     with _as_decode_error("header"):
         swarm = as_text(header["swarm"], "swarm", max_chars=MAX_NAME_CHARS)
         sender = as_text(header["sender"], "sender", max_chars=MAX_NAME_CHARS)
@@ -264,7 +301,8 @@ def decode(
     arrays = _array_views(cls, header["arrays"], payload, data_start)
     body = _check_keys(header["body"], set(_body_fields(cls)), f"{cls.MSG_TYPE} body")
     with _as_decode_error(f"{cls.MSG_TYPE}"):
-        message = cls(frame_id=frame_id, **body, **arrays)
+        form = cls(frame_id=frame_id, **body, **arrays)
+        message = _expanded(form, max_hw)
         _check_contents(
             message,
             num_classes=num_classes,
@@ -278,9 +316,19 @@ def decode(
         sent_wall_ns=sent_wall_ns,
         sent_device_ms=sent_device_ms,
         payload_bytes=len(payload),
-        data_bytes=message.data_bytes,
+        data_bytes=form.data_bytes,
         message=message,
+        wire=_wire_of(cls),
     )
+
+
+def _expanded(form: WireForm, max_hw: tuple[int, int]) -> Message:
+    """The message a wire form carries; a compact result's size is checked before it is
+    decompressed."""
+    if isinstance(form, CompactResult):
+        contents.check_hw(form.hw, "result", max_hw)
+        return form.to_result()
+    return form
 
 
 def _check_contents(

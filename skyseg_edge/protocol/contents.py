@@ -15,13 +15,13 @@ from skyseg_edge.protocol.messages import BnStats, PatchRequest, RefinementResul
 MAX_BN_CHANNELS = 1 << 20
 
 
-def _check_hw(hw: tuple[int, int], name: str, max_hw: tuple[int, int]) -> None:
+def check_hw(hw: tuple[int, int], name: str, max_hw: tuple[int, int]) -> None:
     if hw[0] > max_hw[0] or hw[1] > max_hw[1]:
         raise ValueError(f"{name} {hw[0]}x{hw[1]} (HxW) exceeds the limit {max_hw[0]}x{max_hw[1]}")
 
 
 def check_patch_request(request: PatchRequest, *, max_hw: tuple[int, int]) -> None:
-    _check_hw(request.capture_hw, "capture_hw", max_hw)
+    check_hw(request.capture_hw, "capture_hw", max_hw)
 
 
 def check_result(
@@ -31,7 +31,7 @@ def check_result(
     max_hw: tuple[int, int],
 ) -> None:
     """Size within `max_hw`, labels in [0, num_classes) (or >= 0), probabilities in [0, 1]."""
-    _check_hw(result.hw, "result", max_hw)
+    check_hw(result.hw, "result", max_hw)
     low, high = int(result.labels.min()), int(result.labels.max())
     if low < 0:
         raise ValueError(f"labels contain {low}, below 0")

@@ -44,6 +44,8 @@ import zenoh
 from skyseg_edge.emulation.radio import Radio
 from skyseg_edge.protocol import (
     DEFAULT_MAX_HW,
+    PAPER_WIRE,
+    WIRES,
     BnStats,
     DecodeError,
     Envelope,
@@ -53,6 +55,7 @@ from skyseg_edge.protocol import (
     decode,
     encode,
     encoded_size,
+    wire_form,
 )
 from skyseg_edge.transport import keys
 from skyseg_edge.transport.config import ZenohSettings
@@ -147,7 +150,9 @@ class Transport:
     docstring), on the wall clock too with `realtime`. With `followers` = N, only followers
     1..N are members: their liveliness tokens count, and a result or BN-stat sample on a key of
     another id is rejected (`not_member`) before its payload is copied, as is one larger than
-    its kind's limit (`limit_payloads`; `too_large`). With a `tap` (a recorder's `wire`), every
+    its kind's limit (`limit_payloads`; `too_large`). Results are sent in `result_wire`
+    (`protocol.WIRES`, the mission's `--wire`) and a result received in another is refused
+    (`result_wire`). With a `tap` (a recorder's `wire`), every
     payload put and every sample taken into the node's queue is also handed, as it is, to
     `tap(direction, key, payload, wall_ns)` (direction `sent` / `received`), which must not block.
     Thread-safe; close it (or use it as a context manager).
@@ -165,7 +170,10 @@ class Transport:
         followers: int | None = None,
         realtime: bool = False,
         tap: Callable[[str, str, bytes, int], None] | None = None,
+        result_wire: str = PAPER_WIRE,
     ) -> None:
+        if result_wire not in WIRES:
+            raise ValueError(f"unknown result wire {result_wire!r}; valid: {', '.join(WIRES)}")
         self._alive_key = keys.alive_key(swarm, role, node_id)  # validates all three
         self.swarm = swarm
         self.role = role
@@ -175,6 +183,7 @@ class Transport:
         self.radio = radio
         self.realtime = realtime
         self.tap = tap
+        self.result_wire = result_wire
         self.members = None if followers is None else frozenset(range(1, followers + 1))
         self.max_payload_bytes = dict(DEFAULT_MAX_PAYLOAD_BYTES)
         self._alive = AliveNodes((role, node_id), self.counters, self.members)
@@ -465,18 +474,19 @@ class Transport:
     def _send(self, key: str, message: Message, *, receiver: str, sent_device_ms: float) -> int:
         sent_wall_ns = time.time_ns()
         dropped = False
+        form = wire_form(message, self.result_wire)  # a compact result is compressed here, once
         if self.radio is not None:
-            size = encoded_size(message, swarm=self.swarm, sender=self.node_name)
+            size = encoded_size(form, swarm=self.swarm, sender=self.node_name)
             transfer = self.radio.transmit(receiver, size, sent_device_ms)
             start_ms, dropped = transfer.start_ms, transfer.dropped
             if self.realtime:  # its transmission starts once this node's radio is free
                 sent_wall_ns += round((start_ms - sent_device_ms) * 1e6)
             sent_device_ms = start_ms
-        payload = encode(message, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms,
+        payload = encode(form, swarm=self.swarm, sender=self.node_name, sent_device_ms=sent_device_ms,
                          sent_wall_ns=sent_wall_ns)
         if dropped:  # the link lost it whole (--link ...,drop=P): radio time taken, nothing put
             self.counters.record_lost(message.MSG_TYPE, sender=self.node_name, receiver=receiver,
-                                      data_bytes=message.data_bytes, payload_bytes=len(payload))
+                                      data_bytes=form.data_bytes, payload_bytes=len(payload))
             log.info("the link dropped a %s to %s (frame %d)", message.MSG_TYPE, receiver, message.frame_id)
             return len(payload)
         self._put(key, payload)
@@ -486,7 +496,7 @@ class Transport:
             sender=self.node_name,
             receiver=receiver,
             frame_id=message.frame_id,
-            data_bytes=message.data_bytes,
+            data_bytes=form.data_bytes,
             payload_bytes=len(payload),
         )
         return len(payload)
@@ -555,6 +565,7 @@ class Transport:
                 bn_fingerprint=bn_fingerprint,
                 bn_channels=bn_channels,
                 max_hw=max_hw,
+                wire=self.result_wire,
             )
             _check_addressing(parsed, envelope)
             if admit is not None:
