@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from skyseg_edge.arguments import DATASET_HELP, non_negative_int
 from skyseg_edge.data import PAPER_CAMERAS, WEATHERS
 from skyseg_edge.fusion import FUSION_METHODS
+from skyseg_edge.protocol import PAPER_WIRE, WIRES
 from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, SELECTORS, TOKEN_SCORES
 
 DEFAULT_SWARM = "skyseg"
@@ -69,6 +70,7 @@ class MissionConfig:
     fusion: str = "probability"
     adapt: bool = True
     bn_aggregation: str = DEFAULT_BN_AGGREGATION
+    wire: str = PAPER_WIRE
     leader_weights: str = ""
     follower_weights: str = ""
     swarm: str = DEFAULT_SWARM
@@ -132,6 +134,10 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                        help="how a follower combines its BN statistics with its peers': mean (the paper's) or "
                             "the coordinate-wise median, robust to one faulty peer of three or more "
                             "(default: %(default)s)")
+    group.add_argument("--wire", default=d.wire, choices=WIRES,
+                       help="how followers encode their results: paper (int16 labels + float32 probabilities, "
+                            "H*W*6 bytes) or compact (uint8 labels + 4-bit confidence, zstd; the leader fuses "
+                            "the bins' midpoints); the leader refuses a result in the other (default: %(default)s)")
     group.add_argument("--leader-weights", default=d.leader_weights, help="leader checkpoint (default: the shipped one)")
     group.add_argument("--follower-weights", default=d.follower_weights, help="follower checkpoint (default: the shipped one)")
     group.add_argument("--swarm", default=d.swarm, help="swarm name, the root of every key (default: %(default)s)")

@@ -7,7 +7,8 @@
     follower_step   : capture of one cell -> refinement (labels + probabilities) + BN stats to share
     FollowerTeam    : followers in one process, each stepped with its peers' statistics of earlier
                       frames, then sharing its own (the rule below)
-    fuse_frame      : coarse result + the followers' refinements -> the fused high-resolution map
+    fuse_frame      : coarse result + the followers' refinements (as the result wire carries
+                      them, `protocol.received_maps`) -> the fused high-resolution map
 
 The leader and follower nodes run these steps across processes; the evaluator runs them for
 many configurations at once, sharing a leader forward pass between runs (`select_cells` on one
@@ -42,6 +43,7 @@ from skyseg_edge.config import DEFAULT_BN_AGGREGATION, MissionConfig
 from skyseg_edge.data import Box
 from skyseg_edge.fusion import FusedMap, Refinement, fuse_refinements
 from skyseg_edge.models import Checkpoint, SegmentationOutput, family, image_to_tensor
+from skyseg_edge.protocol import PAPER_WIRE, received_maps
 from skyseg_edge.selection import (
     DEFAULT_TOKEN_SCORE,
     PAPER_STAGE_WEIGHTS,
@@ -362,12 +364,14 @@ def refine_and_fuse(
     fused_boxes: Sequence[Box],
     grid: tuple[int, int],
     methods: Sequence[str],
+    wire: str = PAPER_WIRE,
 ) -> TeamFrame:
     """The rest of a frame in one process: assign the selected cells to the team, refine each
-    follower's capture (`capture(cell index)` -> image), fuse by every method in `methods`."""
+    follower's capture (`capture(cell index)` -> image), carry each result through the result
+    `wire` (`protocol.received_maps`), fuse by every method in `methods`."""
     assignment = assign_cells(leader_output.cells, list(team.followers))
     outputs = team.refine(frame_id, {fid: capture(cell.index(grid)) for fid, cell in assignment.items()})
-    refinements = {fid: (out.labels, out.probabilities) for fid, out in outputs.items()}
+    refinements = {fid: received_maps(out.labels, out.probabilities, wire) for fid, out in outputs.items()}
     fused = {method: fuse_frame(leader_output, assignment, refinements, fused_boxes, grid, method)
              for method in methods}
     return TeamFrame(assignment, outputs, fused)

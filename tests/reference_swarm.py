@@ -74,7 +74,7 @@ class InProcessSwarm:
             return self.world.follower_image(index, self.world.box_over_the_wire(index, cells[cell_index]))
 
         frame = refine_and_fuse(frame_id, leader_output, self.team, capture, fused_boxes=self.world.fused_boxes(index),
-                                grid=setup.grid, methods=[self.config.fusion])
+                                grid=setup.grid, methods=[self.config.fusion], wire=self.config.wire)
         fused = frame.fused[self.config.fusion]
         confusion = confusion_matrix(fused.labels, ground_truth, self.leader.num_classes)
         return FrameResult(frame_id, index, leader_output, frame.assignment, frame.followers, fused, ground_truth,

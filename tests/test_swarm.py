@@ -18,7 +18,7 @@ import torch
 from skyseg_edge.config import MissionConfig
 from reference_swarm import InProcessSwarm
 from skyseg_edge.models import load_checkpoint
-from skyseg_edge.pipeline import FollowerModel, LeaderModel
+from skyseg_edge.pipeline import FollowerModel, LeaderModel, fuse_frame
 from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
 from skyseg_edge.world import mission_world
 from swarm_support import (
@@ -119,6 +119,41 @@ def test_swarm_fused_maps_equal_the_in_process_pipeline(mission, weights):
             [(i, c.row, c.col) for i, c in frame.assignment.items()]
         digest = hashlib.sha256(np.ascontiguousarray(frame.fused.labels).tobytes()).hexdigest()
         assert record["fused_sha256"] == digest, f"frame {record['frame']} differs"
+
+
+def test_a_compact_wire_mission_sends_at_most_100_kb_per_result_and_fuses_the_papers_labels(weights, tmp_path):
+    """`--wire compact` over real processes: results within the target, BN bytes unchanged, the
+    leader's map exactly the in-process fusion of the decoded results. Under replacement fusion
+    (the random followers' probabilities never beat the leader's) the map is the paper wire's:
+    the labels travel losslessly, the confidence as bin midpoints."""
+    leader_weights, follower_weights = weights
+    completed = subprocess.run(
+        skyseg("swarm", "--followers", "3", "--frames", "1", "--out", str(tmp_path), "--quiet", "--no-pictures",
+               "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
+               "--corruption", "fog", "--severity", "3", "--fusion", "replacement", "--wire", "compact"),
+        capture_output=True, text=True, timeout=240,
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["frames_complete"] == 1 and summary["rejected"] == {}
+    per_follower = summary["bytes_per_follower_per_frame"]
+    assert 0 < per_follower["result"] <= 100_000 and per_follower["bnstats"] == 142_976
+    torch.set_num_threads(1)
+    config = MissionConfig(corruption="fog", severity=3, fusion="replacement", wire="compact")
+    swarm = InProcessSwarm(mission_world(config), LeaderModel(load_checkpoint(leader_weights), adapt=True),
+                           {i: FollowerModel(load_checkpoint(follower_weights), adapt=True) for i in (1, 2, 3)},
+                           config)
+    frame = swarm.run_frame(0)
+    (record,) = frames_written(tmp_path)
+    assert record["fused_sha256"] == hashlib.sha256(np.ascontiguousarray(frame.fused.labels).tobytes()).hexdigest()
+    paper = fuse_frame(frame.leader, frame.assignment, {i: (out.labels, out.probabilities)
+                                                        for i, out in frame.followers.items()},
+                       swarm.world.fused_boxes(frame.scene_index), swarm.world.setup.grid, "replacement")
+    refined = paper.source >= 0
+    assert refined.mean() > 0.5 and np.array_equal(frame.fused.labels, paper.labels)
+    midpoints = (np.arange(16, dtype=np.float32) + 0.5) / 16
+    assert np.isin(frame.fused.probabilities[refined], midpoints).all()
+    assert np.abs(frame.fused.probabilities - paper.probabilities).max() <= 1 / 32
 
 
 def test_killing_a_follower_mid_run_degrades_its_cells_and_the_run_ends(tmp_path, weights):

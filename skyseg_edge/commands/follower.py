@@ -51,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
         context = node_context(args, radio)
         model = FollowerModel(load_weights(context.config.follower_weights, "follower"), adapt=context.config.adapt,
                               bn_aggregation=context.config.bn_aggregation, device=args.torch_device)
-        transport.limit_payloads(payload_limits(context.world, model.bn.layout.total_channels if model.bn else None))
+        transport.limit_payloads(payload_limits(context.world, model.bn.layout.total_channels if model.bn else None,
+                                                  wire=context.config.wire))
         node = FollowerNode(args.id, context.world, model, transport, context.clock,
                             config=context.config, peer_wait_ms=args.peer_wait_ms, max_age_frames=args.bn_max_age)
         try:

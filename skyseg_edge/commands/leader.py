@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         context = node_context(args, radio)
         model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt,
                             device=args.torch_device)
-        transport.limit_payloads(payload_limits(context.world, bn_channels=None))
+        transport.limit_payloads(payload_limits(context.world, bn_channels=None, wire=context.config.wire))
         node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                           frames=args.frames, deadline_ms=args.deadline_ms,
                           out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet,

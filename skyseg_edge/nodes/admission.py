@@ -27,6 +27,7 @@ from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import Box
 from skyseg_edge.protocol import BnStats, DecodeError, PatchRequest, RefinementResult
 from skyseg_edge.protocol.codec import MAX_HEADER_BYTES
+from skyseg_edge.protocol.compact import COMPACT_WIRE, PAPER_WIRE, max_frame_bytes
 from skyseg_edge.protocol.messages import BN_BYTES_PER_CHANNEL, RESULT_BYTES_PER_PIXEL
 from skyseg_edge.transport import keys
 from skyseg_edge.world import World
@@ -36,12 +37,15 @@ from skyseg_edge.world import World
 _FRAMING_BYTES = MAX_HEADER_BYTES + 64
 
 
-def payload_limits(world: World, bn_channels: int | None) -> dict[str, int]:
+def payload_limits(world: World, bn_channels: int | None, wire: str = PAPER_WIRE) -> dict[str, int]:
     """The largest payload a real message of this mission has, per key kind: what the Transport
     refuses to copy beyond (`too_large`). A result carries the capture's labels and
-    probabilities; BN statistics a mean and a variance per channel of the follower model."""
+    probabilities (in the compact `wire`, at most zstd's bound of their block); BN statistics a
+    mean and a variance per channel of the follower model."""
     height, width = world.setup.follower_hw
-    limits = {keys.RESULT: height * width * RESULT_BYTES_PER_PIXEL + _FRAMING_BYTES}
+    result_data = (max_frame_bytes((height, width)) if wire == COMPACT_WIRE
+                   else height * width * RESULT_BYTES_PER_PIXEL)
+    limits = {keys.RESULT: result_data + _FRAMING_BYTES}
     if bn_channels is not None:
         limits[keys.BNSTATS] = bn_channels * BN_BYTES_PER_CHANNEL + _FRAMING_BYTES
     return limits

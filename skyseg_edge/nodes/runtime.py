@@ -133,8 +133,8 @@ def open_live_view(args: argparse.Namespace):
 def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Radio, recorder=None):
     """The node's Transport (a context manager) with its Zenoh settings from `args`, for the
     swarm's followers 1..`--followers`, in real time under `--pace realtime`, with its role and
-    id claimed (`Transport.claim`), every payload it puts or takes handed to `recorder` (a
-    `MissionRecorder`, or None); CommandError if Zenoh refuses the settings (a port in use, a
+    id claimed (`Transport.claim`), results sent and accepted in the mission's `--wire` only,
+    every payload it puts or takes handed to `recorder` (a `MissionRecorder`, or None); CommandError if Zenoh refuses the settings (a port in use, a
     configuration file it rejects) or another live process holds the id."""
     from skyseg_edge.emulation import Pace
     from skyseg_edge.transport import NodeIdTaken, Transport
@@ -143,7 +143,7 @@ def open_transport(args: argparse.Namespace, role: str, node_id: int, radio: Rad
     try:
         transport = Transport(zenoh_settings(args, role), swarm=args.swarm, role=role, node_id=node_id, radio=radio,
                               followers=args.followers, realtime=args.pace is Pace.REALTIME,
-                              tap=recorder.wire if recorder is not None else None)
+                              tap=recorder.wire if recorder is not None else None, result_wire=args.wire)
     except (ConnectionError, ValueError) as error:
         raise CommandError(_RUST_LOCATION.sub("", str(error))) from error
     try:
