@@ -21,6 +21,8 @@ sign flips, a stale replay), each with the paper's mean and with the median, bes
 runs: the fused mIoU, followers 1 and 2's own, and each row's drop against the honest run.
 `--bn-aggregations` compares the BN aggregation rules on honest L-3F runs (validation split: it
 chose the default).
+`--wires` compares the result wires on L-3F runs: the paper's int16 + float32 result and the
+compact one (`--wire compact`), whose 4-bit confidence the leader fuses as bin midpoints.
 
 Examples:
   skyseg-edge eval
@@ -28,6 +30,7 @@ Examples:
   skyseg-edge eval --split val --token-scores
   skyseg-edge eval --byzantine --frames 8
   skyseg-edge eval --split val --bn-aggregations
+  skyseg-edge eval --wires --frames 8
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ DEFAULT_JSON = "runs/eval/eval.json"
 DEFAULT_TOKEN_SCORES_JSON = "runs/eval/token-scores.json"
 DEFAULT_BYZANTINE_JSON = "runs/eval/byzantine.json"
 DEFAULT_BN_AGGREGATIONS_JSON = "runs/eval/bn-aggregations.json"
+DEFAULT_WIRES_JSON = "runs/eval/wires.json"
 #: The weight option of each checkpoint role.
 WEIGHT_OPTIONS = {
     "leader": "leader_weights",
@@ -95,6 +99,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          help="one byzantine follower at L-3F instead, with the paper's mean and the median")
     special.add_argument("--bn-aggregations", action="store_true",
                          help="compare the BN aggregation rules at L-3F instead (validation split)")
+    special.add_argument("--wires", action="store_true",
+                         help="compare the result wires (--wire paper, compact) at L-3F instead")
     parser.add_argument("--leader-weights", default="", help="leader checkpoint (default: the shipped one)")
     parser.add_argument("--follower-weights", default="", help="DeepLabv3+ follower checkpoint (default: the shipped one)")
     parser.add_argument("--follower-segformer-weights", default="",
@@ -130,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
         BYZANTINE_TABLE,
         TABLES,
         TOKEN_SCORE_TABLE,
+        WIRE_TABLE,
         EvaluationError,
         EvaluationSettings,
         build_tables,
@@ -150,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"error: {option} chooses a default: run it on the validation split (--split val)")
     if args.threads:
         set_compute_threads(args.threads)
-    special = {"token_scores": TOKEN_SCORE_TABLE, "byzantine": BYZANTINE_TABLE, "bn_aggregations": BN_AGGREGATION_TABLE}
+    special = {"token_scores": TOKEN_SCORE_TABLE, "byzantine": BYZANTINE_TABLE, "bn_aggregations": BN_AGGREGATION_TABLE,
+               "wires": WIRE_TABLE}
     chosen = [table for option, table in special.items() if getattr(args, option)]
     tables = tuple(chosen) or TABLES
     settings = EvaluationSettings(
@@ -177,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(markdown(evaluation, rows, found))
     special_json = {"token_scores": DEFAULT_TOKEN_SCORES_JSON, "byzantine": DEFAULT_BYZANTINE_JSON,
-                    "bn_aggregations": DEFAULT_BN_AGGREGATIONS_JSON}
+                    "bn_aggregations": DEFAULT_BN_AGGREGATIONS_JSON, "wires": DEFAULT_WIRES_JSON}
     json_path = Path(args.json or next((path for option, path in special_json.items() if getattr(args, option)),
                                        DEFAULT_JSON))
     write_json_output(str(json_path), doc, allow_nan=False)

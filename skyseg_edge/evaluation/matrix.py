@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from skyseg_edge.config import BN_AGGREGATIONS, PAPER_BN_AGGREGATION
 from skyseg_edge.evaluation.byzantine import ATTACKS
 from skyseg_edge.pipeline import SelectionConfig
+from skyseg_edge.protocol import PAPER_WIRE, WIRES
 from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, TOKEN_SCORES
 
 #: Checkpoint roles (`models.DEFAULT_WEIGHTS`): the leader, DeepLabv3+ followers, SegFormer-B1 followers.
@@ -44,6 +45,8 @@ class SwarmRun:
     bn_aggregation: how the followers combine their BN statistics with their peers'; the paper's
     mean unless a row says otherwise.
     byzantine: the attack (`byzantine.ATTACKS`) of the last follower on what it shares, "" for none.
+    wire: the result wire the refinements cross before fusion (`protocol.WIRES`); the paper's
+    unless a row says otherwise.
     """
 
     followers: int
@@ -52,6 +55,7 @@ class SwarmRun:
     adapt: bool = True
     bn_aggregation: str = PAPER_BN_AGGREGATION
     byzantine: str = ""
+    wire: str = PAPER_WIRE
 
     @property
     def byzantine_id(self) -> int | None:
@@ -164,6 +168,12 @@ BYZANTINE_TABLE = Table("byzantine", "One byzantine follower at L-3F (follower 3
     Row(f"{attack or 'honest'}, {rule}", SwarmRun(followers=3, bn_aggregation=rule, byzantine=attack), PROBABILITY)
     for attack in ("", *ATTACKS) for rule in BN_AGGREGATIONS
 ))
+
+
+#: The result wires at L-3F (not one of the six; `skyseg-edge eval --wires`): the compact wire's
+#: 4-bit confidence against the paper's float32, fused by the same probability rule.
+WIRE_TABLE = Table("wires", "Result wire at L-3F (paper: int16 + float32; compact: uint8 + 4-bit confidence, zstd)",
+                   tuple(Row(wire, SwarmRun(followers=3, wire=wire), PROBABILITY) for wire in WIRES))
 
 
 def runs_of(tables: tuple[Table, ...]) -> dict[Run, frozenset[str]]:

@@ -190,7 +190,8 @@ class SwarmRunner:
             self.result.add(None, leader_output.coarse_labels, captures.ground_truth)
             return SwarmFrame(leader_output, {}, {}, {})
         frame = refine_and_fuse(frame_id, leader_output, self.team, captures.follower_image,
-                                fused_boxes=captures.fused_boxes, grid=self.grid, methods=self.fusions)
+                                fused_boxes=captures.fused_boxes, grid=self.grid, methods=self.fusions,
+                                wire=self.run.wire)
         self.result.add_refinements(frame.followers)
         for follower_id, output in frame.followers.items():
             box = captures.fused_boxes[frame.assignment[follower_id].index(self.grid)]
