@@ -29,6 +29,7 @@ import numpy as np
 
 from bench.harness import REPO_ROOT, BenchError, Options
 from skyseg_edge.nodes import stages
+from skyseg_edge.protocol import PAPER_WIRE
 
 #: Capture settings (`--camera`): the paper's SDD (600x400 captures) and FloodNet (400x300).
 CAMERAS = {"sdd": (400, 600), "floodnet": (300, 400)}
@@ -75,6 +76,8 @@ class Mission:
     link: str = "ideal"
     #: Every node records its side (`--record`, docs/recording.md).
     record: bool = False
+    #: The result wire (`--wire`, docs/wire-format.md).
+    wire: str = PAPER_WIRE
 
     @property
     def name(self) -> str:
@@ -87,7 +90,8 @@ class Mission:
     def to_json(self) -> dict:
         return {"name": self.name, "followers": self.followers, "frames": self.frames,
                 "warmup_frames": self.warmup_frames, "camera": self.camera, "capture_hw": list(CAMERAS[self.camera]),
-                "grid": list(self.grid), "device": self.device, "link": self.link, "record": self.record}
+                "grid": list(self.grid), "device": self.device, "link": self.link, "record": self.record,
+                "wire": self.wire}
 
 
 @dataclass
@@ -140,13 +144,14 @@ def fly(mission: Mission, options: Options, suite: str) -> Flown:
     """Run one mission with `python -m skyseg_edge swarm`; raise BenchError if it did not complete."""
     leader_weights, follower_weights = weights(options)
     out_dir = options.runs_dir / suite / (f"{mission.name}-{mission.camera}-{mission.link.replace(',', '_')}"
-                                          + ("-record" if mission.record else ""))
+                                          + ("-record" if mission.record else "")
+                                          + ("" if mission.wire == PAPER_WIRE else f"-{mission.wire}"))
     grid = mission.grid
     command = [
         sys.executable, "-m", "skyseg_edge", "swarm", "--quiet", "--no-pictures",
         "--followers", str(mission.followers), "--frames", str(mission.frames), "--out", str(out_dir),
         "--grid", f"{grid[0]}x{grid[1]}", "--camera", mission.camera,
-        "--board", mission.device, "--link", mission.link,
+        "--board", mission.device, "--link", mission.link, "--wire", mission.wire,
         "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
         "--scene-cache", str(options.runs_dir / "scenes"),
         "--deadline-ms", str(DEADLINE_MS), "--peer-wait-ms", str(PEER_WAIT_MS),

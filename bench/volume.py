@@ -4,6 +4,12 @@ L-F, L-2F and L-3F at 600x400 (SDD setting) and at 400x300 (FloodNet setting, `-
 floodnet`), each a real swarm mission. The data columns of the paper's framework table are
 asserted exactly (the suite fails if any differs), and so are the message counts and that every
 frame sends the same bytes. The header overhead is (payload - data) / data of each message type.
+
+Beside each paper setting (under --quick: L-3F 600x400 only) the same mission flies with
+`--wire compact` (docs/wire-format.md): its result bytes per follower per frame are a column of
+the same table, checked against `COMPACT_TARGET_RESULT_BYTES` at 600x400, with the BN-stat bytes
+and the message counts still exact. Then `codec_timing` encodes and decodes real follower results
+(the follower checkpoint on the first scenes' cells, in this process) in both wires.
 """
 
 from __future__ import annotations
@@ -11,9 +17,21 @@ from __future__ import annotations
 from collections import defaultdict
 from pathlib import Path
 
+import statistics
+import time
+
 from bench import missions, plots
 from bench.harness import FigureMismatch, Options, markdown_table
-from skyseg_edge.protocol import MESSAGE_TYPES, PAPER_BNSTATS_BYTES, RESULT_BYTES_PER_PIXEL
+from skyseg_edge.protocol import (
+    COMPACT_WIRE,
+    MESSAGE_TYPES,
+    PAPER_BNSTATS_BYTES,
+    RESULT_BYTES_PER_PIXEL,
+    WIRES,
+    RefinementResult,
+    decode,
+    encode,
+)
 
 NAME = "volume"
 TITLE = "Transmission volume"
@@ -21,6 +39,12 @@ TITLE = "Transmission volume"
 FRAMES, QUICK_FRAMES = 5, 2
 FOLLOWERS = (1, 2, 3)
 CAMERAS = ("sdd", "floodnet")
+#: Settings also flown in the compact wire: every one, and under --quick L-3F 600x400 only.
+QUICK_COMPACT_SETTINGS = (("sdd", 3),)
+#: The compact wire's target, result data bytes per follower per frame at 600x400 (issue 16).
+COMPACT_TARGET_RESULT_BYTES = 100_000
+#: Real follower results `codec_timing` encodes and decodes, and how often each.
+TIMED_RESULTS, TIMED_REPEATS = 3, 20
 #: The paper's framework table, data bytes per follower per frame: (fusion data, BN-stat data).
 PAPER_BYTES_PER_FOLLOWER = {
     ("sdd", 1): (1_440_000, 0), ("sdd", 2): (1_440_000, 71_488), ("sdd", 3): (1_440_000, 142_976),
@@ -104,6 +128,62 @@ def checks(camera: str, followers: int, frames: int, measured: dict) -> list[dic
             for figure, source_name, expected, value in rows]
 
 
+def compact_checks(camera: str, followers: int, frames: int, measured: dict) -> list[dict]:
+    """What a compact mission must show: the paper's BN-stat bytes and message counts, and at
+    600x400 result bytes within the target."""
+    _, bnstats_bytes = expected_bytes_per_follower(camera, followers)[0]
+    per_follower, by_type = measured["per_follower_per_frame"], measured["by_type"]
+    rows = [
+        ("BN-stat data bytes per follower per frame", "paper", bnstats_bytes, per_follower["bnstats_data_bytes"],
+         bnstats_bytes == per_follower["bnstats_data_bytes"]),
+        ("results sent", "mission", followers * frames, by_type["result"]["messages"],
+         followers * frames == by_type["result"]["messages"]),
+        ("BN-stat messages sent", "mission", followers * (followers - 1) * frames, by_type["bnstats"]["messages"],
+         followers * (followers - 1) * frames == by_type["bnstats"]["messages"]),
+    ]
+    if camera == "sdd":
+        value = per_follower["result_data_bytes"]
+        rows.append(("compact fusion data bytes per follower per frame (at most)", "target",
+                     COMPACT_TARGET_RESULT_BYTES, value, value <= COMPACT_TARGET_RESULT_BYTES))
+    return [{"setting": f"{missions.mission_name(followers)} {camera} compact", "figure": figure, "source": source,
+             "expected": expected, "measured": value, "ok": ok}
+            for figure, source, expected, value, ok in rows]
+
+
+def codec_timing(options: Options) -> dict:
+    """Encode + decode time and bytes of real follower results (600x400) in each wire: the
+    follower checkpoint on the first cells of the first scene, in this process."""
+    from skyseg_edge.config import MissionConfig
+    from skyseg_edge.models import load_checkpoint
+    from skyseg_edge.pipeline import FollowerModel, follower_step
+    from skyseg_edge.world import mission_world
+
+    _, follower_weights = missions.weights(options)
+    world = mission_world(MissionConfig(camera="sdd", scene_cache=str(options.runs_dir / "scenes")))
+    model = FollowerModel(load_checkpoint(follower_weights), adapt=True)
+    results = []
+    for cell in world.cells(0)[:TIMED_RESULTS]:
+        output = follower_step(model, world.follower_image(0, world.box_over_the_wire(0, cell)))
+        results.append(RefinementResult(frame_id=0, follower_id=1, patch=(0, 0), labels=output.labels,
+                                        probabilities=output.probabilities))
+    timing = {}
+    for wire in WIRES:
+        encode_ms, decode_ms, data_bytes = [], [], []
+        for result in results:
+            for _ in range(TIMED_REPEATS):
+                start = time.perf_counter()
+                payload = encode(result, swarm="skyseg", sender="follower-1", wire=wire)
+                encoded = time.perf_counter()
+                envelope = decode(payload, expected_type=RefinementResult, num_classes=model.num_classes, wire=wire)
+                decoded = time.perf_counter()
+                encode_ms.append((encoded - start) * 1e3)
+                decode_ms.append((decoded - encoded) * 1e3)
+            data_bytes.append(envelope.data_bytes)
+        timing[wire] = {"encode_ms_p50": statistics.median(encode_ms), "decode_ms_p50": statistics.median(decode_ms),
+                        "data_bytes": data_bytes, "hw": list(results[0].hw)}
+    return {"results": len(results), "repeats": TIMED_REPEATS, "by_wire": timing}
+
+
 def measure(options: Options) -> dict:
     frames = options.pick("frames", FRAMES, QUICK_FRAMES)
     followers = options.pick("followers", FOLLOWERS, FOLLOWERS)
@@ -113,9 +193,15 @@ def measure(options: Options) -> dict:
             mission = missions.Mission(count, frames, camera=camera)
             measured = figures(missions.fly(mission, options, NAME))
             measured["checks"] = checks(camera, count, frames, measured)
+            if not options.quick or (camera, count) in QUICK_COMPACT_SETTINGS:
+                compact = figures(missions.fly(missions.Mission(count, frames, camera=camera, wire=COMPACT_WIRE),
+                                               options, NAME))
+                compact["checks"] = compact_checks(camera, count, frames, compact)
+                measured["compact"] = compact
+                measured["checks"] += compact["checks"]
             all_checks += measured["checks"]
             settings.append(measured)
-    result = {"frames": frames, "settings": settings,
+    result = {"frames": frames, "settings": settings, "codec": codec_timing(options),
               "all_checks_ok": all(check["ok"] for check in all_checks)}
     failed = [check for check in all_checks if not check["ok"]]
     if failed:
@@ -137,9 +223,12 @@ def markdown(result: dict) -> str:
         expected = {c["figure"]: c for c in measured["checks"]}
         fusion = expected["fusion data bytes per follower per frame"]
         bnstats = expected["BN-stat data bytes per follower per frame"]
-        paper_rows.append([setting, f"{per['result_data_bytes']:,}", f"{per['bnstats_data_bytes']:,}",
+        compact = measured.get("compact")
+        paper_rows.append([setting, f"{per['result_data_bytes']:,}",
+                           f"{compact['per_follower_per_frame']['result_data_bytes']:,.0f}" if compact else "-",
+                           f"{per['bnstats_data_bytes']:,}",
                            f"{fusion['expected']:,} / {bnstats['expected']:,} ({fusion['source']})",
-                           "yes" if fusion["ok"] and bnstats["ok"] else "**NO**",
+                           "yes" if all(check["ok"] for check in measured["checks"]) else "**NO**",
                            f"{per['result_payload_bytes']:,}", f"{per['bnstats_payload_bytes']:,}"])
         for kind in MESSAGE_TYPES:
             tally = by_type[kind]
@@ -159,15 +248,27 @@ def markdown(result: dict) -> str:
     return "\n\n".join([
         f"{result['frames']} frames per mission; data bytes are the arrays, payload bytes the whole Zenoh "
         f"payload (header included). {checked} exact checks: {'all passed' if result['all_checks_ok'] else 'FAILED'}.",
-        markdown_table(["setting", "fusion data B / follower / frame", "BN-stat data B / follower / frame",
-                        "expected", "match", "result payload B", "BN-stat payload B"], paper_rows,
-                       right={1, 2, 5, 6}),
+        markdown_table(["setting", "fusion data B / follower / frame", "compact wire: fusion data B",
+                        "BN-stat data B / follower / frame", "expected (paper wire)", "match",
+                        "result payload B", "BN-stat payload B"], paper_rows, right={1, 2, 3, 6, 7}),
+        _codec_markdown(result["codec"]),
         markdown_table(["setting", "message", "per frame", "data B", "payload B", "header B", "header overhead"],
                        type_rows, right={2, 3, 4, 5, 6}),
         f"Per link, {_setting(l3f)}, per frame:\n\n"
         + markdown_table(["link", "messages", "data B", "payload B"], link_rows),
         markdown_table(["setting", "data B per frame (all links)", "payload B per frame"], frame_rows),
     ])
+
+
+def _codec_markdown(codec: dict) -> str:
+    rows = [[wire, " / ".join(f"{b:,}" for b in timing["data_bytes"]), f"{timing['encode_ms_p50']:.2f}",
+             f"{timing['decode_ms_p50']:.2f}", f"{timing['encode_ms_p50'] + timing['decode_ms_p50']:.2f}"]
+            for wire, timing in codec["by_wire"].items()]
+    height, width = next(iter(codec["by_wire"].values()))["hw"]
+    return (f"Encode + decode of {codec['results']} real follower results ({width}x{height}), "
+            f"{codec['repeats']} times each, median:\n\n"
+            + markdown_table(["wire", "data B per result", "encode ms", "decode ms", "encode + decode ms"], rows,
+                             right={1, 2, 3, 4}))
 
 
 def draw(result: dict, prefix: Path) -> list[Path]:

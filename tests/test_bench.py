@@ -62,7 +62,7 @@ def _flown(mission: missions.Mission, bnstats_bytes_per_peer: int) -> missions.F
     """What a mission would report, with BN stats of the given size."""
     n, frames = mission.followers, mission.frames
     height, width = missions.CAMERAS[mission.camera]
-    result_bytes = height * width * 6
+    result_bytes = height * width * 6 if mission.wire == "paper" else 45_000
 
     def tally(messages: int, data: int) -> dict:
         return {"messages": messages, "data_bytes": data, "payload_bytes": data + 300 * messages}
@@ -78,6 +78,7 @@ def _flown(mission: missions.Mission, bnstats_bytes_per_peer: int) -> missions.F
 
 
 def test_volume_fails_loudly_on_a_wrong_figure(monkeypatch):
+    monkeypatch.setattr(volume, "codec_timing", lambda options: {})
     monkeypatch.setattr(missions, "fly", lambda mission, options, suite: _flown(mission, 71_488))
     assert volume.measure(Options(quick=True))["all_checks_ok"]
     monkeypatch.setattr(missions, "fly", lambda mission, options, suite: _flown(mission, 71_000))
@@ -85,6 +86,17 @@ def test_volume_fails_loudly_on_a_wrong_figure(monkeypatch):
         volume.measure(Options(quick=True))
     assert volume.expected_bytes_per_follower("floodnet", 3) == ((720_000, 142_976), "paper")
     assert volume.expected_bytes_per_follower("sdd", 5) == ((1_440_000, 4 * 71_488), "formula")
+    monkeypatch.setattr(missions, "fly", lambda mission, options, suite: _flown(
+        mission, 71_488) if mission.wire == "paper" else _compact_flown(mission))
+    with pytest.raises(FigureMismatch, match="compact fusion data bytes per follower per frame .* 120,000 != 100,000"):
+        volume.measure(Options(quick=True))
+
+
+def _compact_flown(mission: missions.Mission) -> missions.Flown:
+    """A compact mission whose results are over the target."""
+    flown = _flown(mission, 71_488)
+    flown.summary["bytes_per_follower_per_frame"]["result"] = 120_000
+    return flown
 
 
 def test_plots_write_pngs_and_svgs(tmp_path):
