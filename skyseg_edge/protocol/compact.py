@@ -13,6 +13,10 @@ notice, and lets zstd remove the redundancy of a segmentation map (long runs of 
 - the block is compressed as one zstd frame (level `ZSTD_LEVEL`, content size written, no
   checksum, no dictionary): the data section of a `result_compact` message.
 
+Alternatives measured on the same three results did not help: the confidence plane as the
+difference of each bin from its left neighbour (-0.2% to +4%) or from the one above (+5% to
++10%), lz4 at level 9 in place of zstd (+5% to +8% on the whole frame).
+
 The receiver turns the bins back into the bin midpoint, `p' = (q + 0.5) / 16` (so |p' - p| <= 1/32),
 and the leader fuses those as it fuses the paper's float32 probabilities (`fusion.py`).
 
@@ -23,8 +27,7 @@ before a byte is decompressed: no zip bomb), use no dictionary and a window of a
 padding nibble. Class ids are checked against the class count by `contents.check_result`, as the
 paper's are. Each failure raises `ValueError` naming it; `codec.decode` makes it a `DecodeError`.
 
-Measured here (600x400 results of the shipped follower, `python -m bench volume`; docs/benchmarks.md):
-about 45 KB per result, encode + decode about 4 ms.
+Sizes and encode + decode times of real results: `python -m bench volume` (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -48,9 +51,11 @@ CONFIDENCE_BITS = 4
 CONFIDENCE_BINS = 1 << CONFIDENCE_BITS
 #: Class ids travel as uint8.
 MAX_COMPACT_CLASSES = 256
-#: zstd level of the sender: level 3 (zstd's default) gave 45 KB in ~3 ms at 600x400 here;
-#: level 9 saves a few percent for three times the time (docs/benchmarks.md).
-ZSTD_LEVEL = 3
+#: zstd level of the sender. Three 600x400 results of the shipped follower (the first scene's
+#: cells), compressed here: level 1 56-61 KB in 1.7 ms, level 3 (zstd's default) 56-62 KB in
+#: 4.3 ms, level 9 50-56 KB in 31 ms, level 19 43-49 KB in 1.06 s. Level 1 is the smallest of the
+#: fast ones; the confidence plane is two thirds of the frame (labels alone ~20 KB).
+ZSTD_LEVEL = 1
 #: Largest zstd window a receiver accepts: it bounds the decoder's memory whatever a frame says.
 MAX_WINDOW_BYTES = 1 << 23
 
