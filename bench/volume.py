@@ -43,8 +43,8 @@ CAMERAS = ("sdd", "floodnet")
 QUICK_COMPACT_SETTINGS = (("sdd", 3),)
 #: The compact wire's target, result data bytes per follower per frame at 600x400 (issue 16).
 COMPACT_TARGET_RESULT_BYTES = 100_000
-#: Real follower results `codec_timing` encodes and decodes, and how often each.
-TIMED_RESULTS, TIMED_REPEATS = 3, 20
+#: Real follower results `codec_timing` encodes and decodes (under --quick one), and how often each.
+TIMED_RESULTS, QUICK_TIMED_RESULTS, TIMED_REPEATS = 3, 1, 20
 #: The paper's framework table, data bytes per follower per frame: (fusion data, BN-stat data).
 PAPER_BYTES_PER_FOLLOWER = {
     ("sdd", 1): (1_440_000, 0), ("sdd", 2): (1_440_000, 71_488), ("sdd", 3): (1_440_000, 142_976),
@@ -152,7 +152,7 @@ def compact_checks(camera: str, followers: int, frames: int, measured: dict) -> 
 
 def codec_timing(options: Options) -> dict:
     """Encode + decode time and bytes of real follower results (600x400) in each wire: the
-    follower checkpoint on the first cells of the first scene, in this process."""
+    follower checkpoint on the first cells of the first scene (`TIMED_RESULTS`), in this process."""
     from skyseg_edge.config import MissionConfig
     from skyseg_edge.models import load_checkpoint
     from skyseg_edge.pipeline import FollowerModel, follower_step
@@ -162,7 +162,7 @@ def codec_timing(options: Options) -> dict:
     world = mission_world(MissionConfig(camera="sdd", scene_cache=str(options.runs_dir / "scenes")))
     model = FollowerModel(load_checkpoint(follower_weights), adapt=True)
     results = []
-    for cell in world.cells(0)[:TIMED_RESULTS]:
+    for cell in world.cells(0)[:QUICK_TIMED_RESULTS if options.quick else TIMED_RESULTS]:
         output = follower_step(model, world.follower_image(0, world.box_over_the_wire(0, cell)))
         results.append(RefinementResult(frame_id=0, follower_id=1, patch=(0, 0), labels=output.labels,
                                         probabilities=output.probabilities))
