@@ -78,6 +78,26 @@ def test_the_paper_wire_stays_the_default_with_the_papers_bytes():
     assert np.shares_memory(envelope.message.labels, np.frombuffer(payload, np.uint8)), "still zero-copy"
 
 
+def test_the_wire_is_a_mission_option_every_node_takes_from_the_command_line_or_a_mission_file(tmp_path):
+    import argparse
+
+    from skyseg_edge.cli import build_parser
+    from skyseg_edge.config import add_mission_arguments, mission_config_from_args
+    from skyseg_edge.mission_file import parse_with_mission_file
+
+    parser = argparse.ArgumentParser()
+    add_mission_arguments(parser)
+    config = mission_config_from_args(parser.parse_args(["--wire", "compact"]))
+    assert config.wire == "compact" and "--wire" in config.to_args()
+    assert mission_config_from_args(parser.parse_args(config.to_args())) == config, "the launcher's children"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--wire", "lz4"])
+    (tmp_path / "mission.toml").write_text('wire = "compact"\n')
+    for node in (["leader"], ["follower", "--id", "1"], ["swarm"]):
+        assert parse_with_mission_file(build_parser(), [*node, "--config", str(tmp_path / "mission.toml")]).wire \
+            == "compact", node
+
+
 def test_a_result_in_the_other_wire_is_refused_for_its_wire():
     sent = result()
     for wire, other in (("paper", "compact"), ("compact", "paper")):
