@@ -1,8 +1,10 @@
 """The compact result encoding (`--wire compact`): uint8 labels and 4-bit confidence, one zstd frame.
 
 The paper's result is H*W*6 data bytes (int16 labels + float32 probabilities: 1,440,000 at
-600x400). The compact form keeps what the leader's fusion uses at a precision it does not
-notice, and lets zstd remove the redundancy of a segmentation map (long runs of one class):
+600x400). The compact form keeps the labels exactly and the confidence the leader's probability
+fusion compares in 4 bits (the fused L-3F mIoU moved by -0.38 to +0.22 points per weather, 0.01
+on the corrupted mean: docs/evaluation.md), and lets zstd remove the redundancy of a
+segmentation map (long runs of one class):
 
     block = labels (H*W bytes, uint8, C order) || confidence (ceil(H*W / 2) bytes)
 
@@ -13,7 +15,7 @@ notice, and lets zstd remove the redundancy of a segmentation map (long runs of 
 - the block is compressed as one zstd frame (level `ZSTD_LEVEL`, content size written, no
   checksum, no dictionary): the data section of a `result_compact` message.
 
-Alternatives measured on the same three results did not help: the confidence plane as the
+Alternatives measured on the three results of `ZSTD_LEVEL`'s comment did not help: the confidence plane as the
 difference of each bin from its left neighbour (-0.2% to +4%) or from the one above (+5% to
 +10%), lz4 at level 9 in place of zstd (+5% to +8% on the whole frame).
 
