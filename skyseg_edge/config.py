@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from skyseg_edge.arguments import DATASET_HELP, non_negative_int
 from skyseg_edge.data import PAPER_CAMERAS, WEATHERS
 from skyseg_edge.fusion import FUSION_METHODS
+from skyseg_edge.protocol import PAPER_WIRE, WIRES
 from skyseg_edge.selection import DEFAULT_TOKEN_SCORE, PAPER_STAGE_WEIGHTS, SELECTORS, TOKEN_SCORES
 
 DEFAULT_SWARM = "skyseg"
@@ -70,6 +71,7 @@ class MissionConfig:
     adapt: bool = True
     bn_aggregation: str = DEFAULT_BN_AGGREGATION
     bn_gate: bool = True
+    wire: str = PAPER_WIRE
     leader_weights: str = ""
     follower_weights: str = ""
     swarm: str = DEFAULT_SWARM
@@ -138,6 +140,10 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                             "honest capture shows (default; adapt/gate.py)")
     group.add_argument("--no-bn-gate", dest="bn_gate", action="store_false",
                        help="let every well-formed member's BN statistics into the adaptation")
+    group.add_argument("--wire", default=d.wire, choices=WIRES,
+                       help="how followers encode their results: paper (int16 labels + float32 probabilities, "
+                            "H*W*6 bytes) or compact (uint8 labels + 4-bit confidence, zstd; the leader fuses "
+                            "the bins' midpoints); the leader refuses a result in the other (default: %(default)s)")
     group.add_argument("--leader-weights", default=d.leader_weights, help="leader checkpoint (default: the shipped one)")
     group.add_argument("--follower-weights", default=d.follower_weights, help="follower checkpoint (default: the shipped one)")
     group.add_argument("--swarm", default=d.swarm, help="swarm name, the root of every key (default: %(default)s)")
