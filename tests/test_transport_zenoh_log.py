@@ -104,3 +104,18 @@ def test_the_tap_passes_python_output_through_and_keeps_zenoh_lines_it_alone_ask
     done = subprocess.run([sys.executable, "-c", script], env=operator, capture_output=True, text=True, timeout=60)
     assert len(done.stdout.splitlines()) == 3, "with the operator's RUST_LOG every line is passed on"
     assert done.stderr.strip() == f"zenoh=info,{ACCESS_TARGET}=trace,{TLS_TARGET}=warn"
+
+
+def test_an_insecure_process_started_by_a_tapped_one_gets_the_operators_rust_log_back():
+    """A plain node started by a secure process (a launcher, the bench) inherits the tap's
+    RUST_LOG; Zenoh would print the lines the tap asked for on its standard output."""
+    script = ("import os\n"
+              "from skyseg_edge.transport.zenoh_log import ZenohLogTap\n"
+              "ZenohLogTap.leave_out()\n"
+              "print(repr(os.environ.get('RUST_LOG')))\n")
+    environ = {k: v for k, v in os.environ.items() if k not in ("RUST_LOG", USER_RUST_LOG)}
+    tapped = f"{ACCESS_TARGET}=trace,{TLS_TARGET}=warn"
+    for user, expected in (("", "None"), ("zenoh=info", "'zenoh=info'")):
+        env = {**environ, "RUST_LOG": ",".join(filter(None, [user, tapped])), USER_RUST_LOG: user}
+        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+        assert done.stdout.strip() == expected, done

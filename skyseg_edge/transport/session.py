@@ -202,6 +202,8 @@ class Transport:
         self.secure = settings.tls is not None
         if self.secure:  # what Zenoh refuses before this node sees it, counted from its log
             self.counters.zenoh_refusals = ZenohLogTap.install().refusals
+        else:
+            ZenohLogTap.leave_out()
         self._session = _open_session(settings, config)
         try:
             self._subscribers.append(

@@ -106,7 +106,8 @@ class ZenohRefusals:
 
 
 class ZenohLogTap:
-    """Zenoh's standard output read through a pipe and counted; one per process."""
+    """Zenoh's standard output read through a pipe and counted; one per process, so every secure
+    Transport of a process shares its counts (a node has one)."""
 
     _installed: ZenohLogTap | None = None
 
@@ -132,6 +133,17 @@ class ZenohLogTap:
             cls._installed = cls(forward_all=bool(user))
             atexit.register(cls._installed.close)
         return cls._installed
+
+    @classmethod
+    def leave_out(cls) -> None:
+        """For a process without a tap (an insecure node): RUST_LOG back to the operator's, in case
+        it was inherited from a tapped process, whose directives would print Zenoh's lines."""
+        if cls._installed is None and USER_RUST_LOG in os.environ:
+            user = os.environ[USER_RUST_LOG]
+            if user:
+                os.environ["RUST_LOG"] = user
+            else:
+                os.environ.pop("RUST_LOG", None)
 
     def close(self, timeout_s: float = 2.0) -> None:
         """Give file descriptor 1 back and pass on what is still in the pipe (at exit)."""
