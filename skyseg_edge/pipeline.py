@@ -299,16 +299,19 @@ class FollowerTeam:
     evaluator's byzantine runs); its own adaptation and refinement stay its own.
     gate: each receiver screens what it receives with its BN gate (`adapt.gate`, a node's
     `--bn-gate`); `refused` counts what the gates refused, by reason.
+    share: the followers exchange their statistics (the paper's); False: each adapts alone.
     """
 
     def __init__(self, followers: Mapping[int, FollowerModel], *, max_age_frames: int = MAX_PEER_AGE_FRAMES,
-                 tamper: Mapping[int, Callable[[BnStatistics], BnStatistics]] | None = None, gate: bool = False):
+                 tamper: Mapping[int, Callable[[BnStatistics], BnStatistics]] | None = None, gate: bool = False,
+                 share: bool = True):
         self.followers = dict(sorted(followers.items()))
         self.banks = {follower_id: PeerStatsBank(max_age_frames) for follower_id in self.followers}
         self.tamper = dict(tamper or {})
         self.gates = {follower_id: BnGate(*follower.bn.source_statistics(), follower.bn.layout.channels)
                       for follower_id, follower in self.followers.items() if gate and follower.bn is not None}
         self.refused: collections.Counter[str] = collections.Counter()
+        self.share = share
 
     def refine(self, frame_id: int, images: Mapping[int, np.ndarray]) -> dict[int, FollowerOutput]:
         """images: {follower id: its capture of the cell it was assigned}, in assignment order."""
@@ -317,7 +320,7 @@ class FollowerTeam:
             peers = [stats for _, stats in self.banks[follower_id].for_frame(frame_id)]
             outputs[follower_id] = follower_step(self.followers[follower_id], image, peers=peers)
         for sender, output in outputs.items():
-            if output.statistics is None:
+            if output.statistics is None or not self.share:
                 continue
             shared = self.tamper[sender](output.statistics) if sender in self.tamper else output.statistics
             for receiver in outputs:

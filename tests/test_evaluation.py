@@ -191,3 +191,29 @@ def test_the_comparisons_behind_a_default_refuse_the_test_split(comparison):
                                capture_output=True, text=True, timeout=120)
     assert completed.returncode != 0
     assert "validation split" in completed.stderr and "Traceback" not in completed.stderr
+
+
+def test_followers_without_the_exchange_adapt_as_if_each_flew_alone(weights):
+    """`share_statistics=False` (the mechanisms table's local-only row): no statistics enter
+    any bank, and each follower's maps are those of a team of that follower alone; with the
+    exchange (the paper's) the second frame differs."""
+    from skyseg_edge.pipeline import FollowerTeam
+
+    world = World("synthetic", "test", weather=Weather("fog", 3))
+    cells = world.cells(0)
+    images = [{i: world.follower_image(frame, world.box_over_the_wire(frame, cells[i])) for i in (1, 2)}
+              for frame in range(2)]
+
+    def team(ids, share=True):
+        return FollowerTeam({i: FollowerModel(load_checkpoint(weights["follower"])) for i in ids}, share=share)
+
+    local, exchanged = team((1, 2), share=False), team((1, 2))
+    alone = {i: team((i,)) for i in (1, 2)}
+    for frame, frame_images in enumerate(images):
+        outputs = local.refine(frame, frame_images)
+        shared = exchanged.refine(frame, frame_images)
+        for i in (1, 2):
+            np.testing.assert_array_equal(outputs[i].probabilities,
+                                          alone[i].refine(frame, {i: frame_images[i]})[i].probabilities)
+    assert all(not bank.for_frame(2) for bank in local.banks.values())
+    assert not np.array_equal(outputs[1].probabilities, shared[1].probabilities), "the exchange changes frame 1"

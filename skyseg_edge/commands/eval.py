@@ -17,12 +17,16 @@ and the claims they should show; writes the JSON document (--json PATH) and a PN
 `--quick` is a smoke-sized run. `--token-scores` instead compares the per-token attention scores
 at L-F on the validation split (the choice of the default is never made on the test split).
 `--byzantine` instead flies L-3F with follower 3 sharing wrong BN statistics (extreme values,
-sign flips, a stale replay), each with the paper's mean and with the median, beside the honest
-runs: the fused mIoU, followers 1 and 2's own, and each row's drop against the honest run.
+sign flips, a stale replay), each under the paper's mean, the mean behind the BN gate (a node's
+default) and the median behind it, beside the honest runs: the fused mIoU, followers 1 and 2's
+own, each row's drop against the honest run and the statistics the gates refused.
 `--bn-aggregations` compares the BN aggregation rules on honest L-3F runs (validation split: it
 chose the default).
 `--wires` compares the result wires on L-3F runs: the paper's int16 + float32 result and the
 compact one (`--wire compact`), whose 4-bit confidence the leader fuses as bin midpoints.
+`--mechanisms` isolates each adaptation mechanism: L-3F with the followers' BN exchange against
+local statistics only, and the single-UAV baselines with their own test-time adaptation beside
+the paper's unadapted ones.
 
 Examples:
   skyseg-edge eval
@@ -31,6 +35,7 @@ Examples:
   skyseg-edge eval --byzantine --frames 8
   skyseg-edge eval --split val --bn-aggregations
   skyseg-edge eval --wires --frames 8
+  skyseg-edge eval --mechanisms --frames 8
 """
 
 from __future__ import annotations
@@ -60,6 +65,7 @@ DEFAULT_TOKEN_SCORES_JSON = "runs/eval/token-scores.json"
 DEFAULT_BYZANTINE_JSON = "runs/eval/byzantine.json"
 DEFAULT_BN_AGGREGATIONS_JSON = "runs/eval/bn-aggregations.json"
 DEFAULT_WIRES_JSON = "runs/eval/wires.json"
+DEFAULT_MECHANISMS_JSON = "runs/eval/mechanisms.json"
 #: The weight option of each checkpoint role.
 WEIGHT_OPTIONS = {
     "leader": "leader_weights",
@@ -96,9 +102,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     special.add_argument("--token-scores", action="store_true",
                          help="compare the per-token attention scores at L-F instead (validation split)")
     special.add_argument("--byzantine", action="store_true",
-                         help="one byzantine follower at L-3F instead, with the paper's mean and the median")
+                         help="one byzantine follower at L-3F instead, under the mean, the mean + BN gate "
+                              "and the median + BN gate")
     special.add_argument("--bn-aggregations", action="store_true",
                          help="compare the BN aggregation rules at L-3F instead (validation split)")
+    special.add_argument("--mechanisms", action="store_true",
+                         help="each adaptation mechanism isolated instead: L-3F with and without the BN "
+                              "exchange, the single-UAV baselines with and without their own adaptation")
     special.add_argument("--wires", action="store_true",
                          help="compare the result wires (--wire paper, compact) at L-3F instead")
     parser.add_argument("--leader-weights", default="", help="leader checkpoint (default: the shipped one)")
@@ -134,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.evaluation import (
         BN_AGGREGATION_TABLE,
         BYZANTINE_TABLE,
+        MECHANISMS_TABLE,
         TABLES,
         TOKEN_SCORE_TABLE,
         WIRE_TABLE,
@@ -158,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         set_compute_threads(args.threads)
     special = {"token_scores": TOKEN_SCORE_TABLE, "byzantine": BYZANTINE_TABLE, "bn_aggregations": BN_AGGREGATION_TABLE,
-               "wires": WIRE_TABLE}
+               "wires": WIRE_TABLE, "mechanisms": MECHANISMS_TABLE}
     chosen = [table for option, table in special.items() if getattr(args, option)]
     tables = tuple(chosen) or TABLES
     settings = EvaluationSettings(
@@ -185,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(markdown(evaluation, rows, found))
     special_json = {"token_scores": DEFAULT_TOKEN_SCORES_JSON, "byzantine": DEFAULT_BYZANTINE_JSON,
-                    "bn_aggregations": DEFAULT_BN_AGGREGATIONS_JSON, "wires": DEFAULT_WIRES_JSON}
+                    "bn_aggregations": DEFAULT_BN_AGGREGATIONS_JSON, "wires": DEFAULT_WIRES_JSON,
+                    "mechanisms": DEFAULT_MECHANISMS_JSON}
     json_path = Path(args.json or next((path for option, path in special_json.items() if getattr(args, option)),
                                        DEFAULT_JSON))
     write_json_output(str(json_path), doc, allow_nan=False)

@@ -21,6 +21,7 @@ from skyseg_edge.evaluation.evaluate import (
 from skyseg_edge.evaluation.matrix import (
     BN_AGGREGATION_TABLE,
     BYZANTINE_TABLE,
+    MECHANISMS_TABLE,
     TABLES,
     TOKEN_SCORE_TABLE,
     WIRE_TABLE,
@@ -36,6 +37,7 @@ from skyseg_edge.evaluation.tables import build_tables, claims
 __all__ = [
     "BN_AGGREGATION_TABLE",
     "BYZANTINE_TABLE",
+    "MECHANISMS_TABLE",
     "TABLES",
     "TOKEN_SCORE_TABLE",
     "WIRE_TABLE",

@@ -49,6 +49,8 @@ class SwarmRun:
     byzantine: the attack (`byzantine.ATTACKS`) of the last follower on what it shares, "" for none.
     wire: the result wire the refinements cross before fusion (`protocol.WIRES`); the paper's
     unless a row says otherwise.
+    share_statistics: the followers share their BN statistics with their peers (the paper's
+    exchange); False: each adapts on its own statistics only.
     """
 
     followers: int
@@ -59,6 +61,7 @@ class SwarmRun:
     bn_gate: bool = False
     byzantine: str = ""
     wire: str = PAPER_WIRE
+    share_statistics: bool = True
 
     @property
     def byzantine_id(self) -> int | None:
@@ -69,9 +72,11 @@ class SwarmRun:
 @dataclass(frozen=True)
 class SingleUavRun:
     """One high-cost UAV segmenting the whole scene at the fused size with a follower-view
-    checkpoint, without adaptation (the paper's baselines)."""
+    checkpoint; without adaptation (the paper's baselines) unless `adapt`: then with the model's
+    own test-time adaptation, alone (BN for DeepLabv3+ without peers, LN for SegFormer-B1)."""
 
     role: str
+    adapt: bool = False
 
 
 Run = SwarmRun | SingleUavRun
@@ -168,6 +173,19 @@ BN_AGGREGATION_TABLE = Table("bn_aggregation", "BN aggregation at L-3F, honest f
 #: The defences of the byzantine table: (name, BN aggregation, BN gate). The first is no defence
 #: (the paper's rule), the second a node's default.
 BYZANTINE_DEFENCES = (("mean", "mean", False), ("mean + gate", "mean", True), ("median + gate", "median", True))
+
+#: What each of SkySeg's adaptation mechanisms adds, isolated (not one of the six;
+#: `skyseg-edge eval --mechanisms`): the followers' exchange of BN statistics against local
+#: statistics only, and the single-UAV baselines with their own test-time adaptation beside the
+#: paper's unadapted ones.
+MECHANISMS_TABLE = Table("mechanisms", "Each adaptation mechanism isolated (L-3F exchange; single-UAV adaptation)", (
+    Row("L-3F, BN statistics exchanged (the paper's)", SKYSEG_L3F, PROBABILITY),
+    Row("L-3F, local BN statistics only", SwarmRun(followers=3, share_statistics=False), PROBABILITY),
+    Row("SegFormer-B1 (single UAV), no adaptation", SINGLE_UAV_SEGFORMER),
+    Row("SegFormer-B1 (single UAV), LN adaptation", SingleUavRun(SEGFORMER_ROLE, adapt=True)),
+    Row("DeepLabv3+ (single UAV), no adaptation", SINGLE_UAV_DEEPLAB),
+    Row("DeepLabv3+ (single UAV), BN adaptation", SingleUavRun(DEEPLAB_ROLE, adapt=True)),
+))
 
 #: One byzantine follower at L-3F: each attack under each defence, beside the honest runs (not
 #: one of the six; `skyseg-edge eval --byzantine`).

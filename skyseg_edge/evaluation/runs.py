@@ -104,7 +104,7 @@ def follower_team(checkpoint: Checkpoint, run: SwarmRun) -> FollowerTeam:
     followers = {i: FollowerModel(copy.deepcopy(checkpoint), adapt=run.adapt, bn_aggregation=run.bn_aggregation)
                  for i in range(1, run.followers + 1)}
     tamper = {run.byzantine_id: byzantine_statistics(run.byzantine)} if run.byzantine else None
-    return FollowerTeam(followers, tamper=tamper, gate=run.bn_gate)
+    return FollowerTeam(followers, tamper=tamper, gate=run.bn_gate, share=run.share_statistics)
 
 
 @dataclass
@@ -144,12 +144,13 @@ class RunResult:
         else:
             self.follower_confusions[follower_id] = matrix
 
-    def add_refinements(self, outputs: dict[int, FollowerOutput]) -> None:
+    def add_refinements(self, outputs: dict[int, FollowerOutput], *, shared: bool = True) -> None:
+        """One frame's refinements; their BN statistics counted if `shared` with the peers."""
         peers = len(outputs) - 1
         for output in outputs.values():
             self.refinements += 1
             self.fusion_data_bytes += output.labels.nbytes + output.probabilities.nbytes
-            if output.statistics is not None:
+            if output.statistics is not None and shared:
                 self.bnstats_data_bytes += output.statistics.data_bytes * peers
 
     def bytes_per_follower_per_frame(self) -> tuple[float, float]:
@@ -194,7 +195,7 @@ class SwarmRunner:
         frame = refine_and_fuse(frame_id, leader_output, self.team, captures.follower_image,
                                 fused_boxes=captures.fused_boxes, grid=self.grid, methods=self.fusions,
                                 wire=self.run.wire)
-        self.result.add_refinements(frame.followers)
+        self.result.add_refinements(frame.followers, shared=self.run.share_statistics)
         self.result.bn_refused = sum(self.team.refused.values())
         for follower_id, output in frame.followers.items():
             box = captures.fused_boxes[frame.assignment[follower_id].index(self.grid)]
@@ -205,10 +206,11 @@ class SwarmRunner:
 
 
 class SingleUavRunner:
-    """One high-cost UAV: a follower-view checkpoint on the whole scene at the fused size, no adaptation."""
+    """One high-cost UAV: a follower-view checkpoint on the whole scene at the fused size, with
+    the model's own adaptation alone if `adapt` (no peers), else none."""
 
-    def __init__(self, checkpoint: Checkpoint, num_classes: int):
-        self.model = FollowerModel(copy.deepcopy(checkpoint), adapt=False)
+    def __init__(self, checkpoint: Checkpoint, num_classes: int, *, adapt: bool = False):
+        self.model = FollowerModel(copy.deepcopy(checkpoint), adapt=adapt)
         self.result = RunResult(num_classes)
 
     def step(self, captures: FrameCaptures) -> FollowerOutput:
@@ -254,7 +256,7 @@ class WeatherStream:
         self.single_runners: dict[SingleUavRun, SingleUavRunner] = {}
         for run, fusions in runs.items():
             if isinstance(run, SingleUavRun):
-                self.single_runners[run] = SingleUavRunner(checkpoints[run.role], num_classes)
+                self.single_runners[run] = SingleUavRunner(checkpoints[run.role], num_classes, adapt=run.adapt)
                 continue
             key = leader_stream_key(run)
             if key not in self.streams:
