@@ -6,7 +6,7 @@ The shipped DeepLabv3+ (or the given checkpoint) flies one stream per weather (c
 corruption at severities 1, 3 and 5) over the first 6 scenes (--quick: 2) of the synthetic
 validation split, all four cells of each, adapting without peers as a follower does. For every
 capture it takes the statistics it would share and their distance from the source statistics
-(`adapt.gate.statistics_distance`). Beside the honest distances: those of the attacks of the
+(`adapt.gate.BnGate.distance`). Beside the honest distances: those of the attacks of the
 evaluation's byzantine table (`extreme`, `sign-flip`) built from the same honest statistics.
 
 The gate's bound `adapt.gate.PLAUSIBLE_DISTANCE` is `BOUND_FACTOR` times the largest honest
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from bench.harness import FigureMismatch, Options, markdown_table
-from skyseg_edge.adapt.gate import PLAUSIBLE_DISTANCE, statistics_distance
+from skyseg_edge.adapt.gate import PLAUSIBLE_DISTANCE, BnGate
 from skyseg_edge.data import CORRUPTIONS
 from skyseg_edge.evaluation.byzantine import byzantine_statistics
 from skyseg_edge.models import DEFAULT_WEIGHTS, load_checkpoint
@@ -47,8 +47,7 @@ def weathers() -> list[Weather]:
 def weather_distances(checkpoint, weather: Weather, scenes: int) -> dict[str, list[float]]:
     """Distances of the honest statistics of one weather's stream, and of each attack's."""
     follower = FollowerModel(copy.deepcopy(checkpoint))
-    source_means, source_variances = follower.bn.source_statistics()
-    channels = tuple(follower.bn.layout.channels)
+    gate = BnGate.of_adaptation(follower.bn)
     world = World("synthetic", "val", weather=weather)
     distances: dict[str, list[float]] = {"honest": [], **{attack: [] for attack in ATTACKS}}
     for scene in range(scenes):
@@ -57,8 +56,7 @@ def weather_distances(checkpoint, weather: Weather, scenes: int) -> dict[str, li
             statistics = follower_step(follower, image).statistics
             for kind in distances:
                 shared = statistics if kind == "honest" else byzantine_statistics(kind)(statistics)
-                distances[kind].append(statistics_distance(shared.means, shared.variances, source_means,
-                                                           source_variances, channels))
+                distances[kind].append(gate.distance(shared.means, shared.variances))
     return distances
 
 

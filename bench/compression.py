@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from skyseg_edge.protocol import COMPACT_WIRE, PAPER_WIRE, RefinementResult, encode
+from skyseg_edge.protocol import COMPACT_WIRE, PAPER_WIRE, encode
 
 RESULTS, REPEATS = 3, 10
 #: Per network namespace (sysfs would show the namespace that mounted it).
@@ -34,23 +34,6 @@ COMPRESSION_KEY = "transport/unicast/compression/enabled"
 _KEY = "skyseg/result/1"
 _PORT = 47611
 _TIMEOUT_S = 60.0
-
-
-def follower_payloads(count: int) -> list[bytes]:
-    """`count` real follower results (600x400), as RefinementResults; encoded per wire below."""
-    from skyseg_edge.config import MissionConfig
-    from skyseg_edge.models import DEFAULT_WEIGHTS, load_checkpoint
-    from skyseg_edge.pipeline import FollowerModel, follower_step
-    from skyseg_edge.world import mission_world
-
-    world = mission_world(MissionConfig(camera="sdd"))
-    model = FollowerModel(load_checkpoint(DEFAULT_WEIGHTS["follower"]), adapt=True)
-    results = []
-    for cell in world.cells(0)[:count]:
-        output = follower_step(model, world.follower_image(0, world.box_over_the_wire(0, cell)))
-        results.append(RefinementResult(frame_id=0, follower_id=1, patch=(0, 0), labels=output.labels,
-                                        probabilities=output.probabilities))
-    return results
 
 
 def loopback_tx_bytes() -> int:
@@ -116,7 +99,10 @@ def wire_bytes(payloads: list[bytes], repeats: int, compression: bool) -> dict:
 
 def measure_inside(results: int, repeats: int) -> dict:
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
-    messages = follower_payloads(results)
+    from bench.missions import follower_results
+    from skyseg_edge.models import DEFAULT_WEIGHTS
+
+    messages, _ = follower_results(DEFAULT_WEIGHTS["follower"], results)
     rows = []
     for wire in (PAPER_WIRE, COMPACT_WIRE):
         payloads = [encode(message, swarm="skyseg", sender="follower-1", wire=wire) for message in messages]

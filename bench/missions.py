@@ -112,6 +112,26 @@ class Flown:
         return self.records[self.mission.warmup_frames:]
 
 
+def follower_results(follower_weights: str | Path, count: int, scene_cache: str = "") -> tuple[list, int]:
+    """`count` real follower results (RefinementResults, 600x400) and the checkpoint's class
+    count: the follower checkpoint, adapting, on the first cells of the synthetic test split's
+    first scene, in this process."""
+    from skyseg_edge.config import MissionConfig
+    from skyseg_edge.models import load_checkpoint
+    from skyseg_edge.pipeline import FollowerModel, follower_step
+    from skyseg_edge.protocol import RefinementResult
+    from skyseg_edge.world import mission_world
+
+    world = mission_world(MissionConfig(camera="sdd", scene_cache=scene_cache))
+    model = FollowerModel(load_checkpoint(follower_weights), adapt=True)
+    results = []
+    for cell in world.cells(0)[:count]:
+        output = follower_step(model, world.follower_image(0, world.box_over_the_wire(0, cell)))
+        results.append(RefinementResult(frame_id=0, follower_id=1, patch=(0, 0), labels=output.labels,
+                                        probabilities=output.probabilities))
+    return results, model.num_classes
+
+
 def weights(options: Options) -> tuple[Path, Path]:
     """The leader's and the followers' checkpoints: the given ones, else the shipped ones."""
     from skyseg_edge.models import DEFAULT_WEIGHTS

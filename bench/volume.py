@@ -14,11 +14,10 @@ and the message counts still exact. Then `codec_timing` encodes and decodes real
 
 from __future__ import annotations
 
-from collections import defaultdict
-from pathlib import Path
-
 import statistics
 import time
+from collections import defaultdict
+from pathlib import Path
 
 from bench import missions, plots
 from bench.harness import FigureMismatch, Options, markdown_table
@@ -153,19 +152,10 @@ def compact_checks(camera: str, followers: int, frames: int, measured: dict) -> 
 def codec_timing(options: Options) -> dict:
     """Encode + decode time and bytes of real follower results (600x400) in each wire: the
     follower checkpoint on the first cells of the first scene (`TIMED_RESULTS`), in this process."""
-    from skyseg_edge.config import MissionConfig
-    from skyseg_edge.models import load_checkpoint
-    from skyseg_edge.pipeline import FollowerModel, follower_step
-    from skyseg_edge.world import mission_world
-
     _, follower_weights = missions.weights(options)
-    world = mission_world(MissionConfig(camera="sdd", scene_cache=str(options.runs_dir / "scenes")))
-    model = FollowerModel(load_checkpoint(follower_weights), adapt=True)
-    results = []
-    for cell in world.cells(0)[:QUICK_TIMED_RESULTS if options.quick else TIMED_RESULTS]:
-        output = follower_step(model, world.follower_image(0, world.box_over_the_wire(0, cell)))
-        results.append(RefinementResult(frame_id=0, follower_id=1, patch=(0, 0), labels=output.labels,
-                                        probabilities=output.probabilities))
+    results, num_classes = missions.follower_results(
+        follower_weights, QUICK_TIMED_RESULTS if options.quick else TIMED_RESULTS,
+        scene_cache=str(options.runs_dir / "scenes"))
     timing = {}
     for wire in WIRES:
         encode_ms, decode_ms, data_bytes = [], [], []
@@ -174,7 +164,7 @@ def codec_timing(options: Options) -> dict:
                 start = time.perf_counter()
                 payload = encode(result, swarm="skyseg", sender="follower-1", wire=wire)
                 encoded = time.perf_counter()
-                envelope = decode(payload, expected_type=RefinementResult, num_classes=model.num_classes, wire=wire)
+                envelope = decode(payload, expected_type=RefinementResult, num_classes=num_classes, wire=wire)
                 decoded = time.perf_counter()
                 encode_ms.append((encoded - start) * 1e3)
                 decode_ms.append((decoded - encoded) * 1e3)

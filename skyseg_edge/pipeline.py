@@ -308,7 +308,7 @@ class FollowerTeam:
         self.followers = dict(sorted(followers.items()))
         self.banks = {follower_id: PeerStatsBank(max_age_frames) for follower_id in self.followers}
         self.tamper = dict(tamper or {})
-        self.gates = {follower_id: BnGate(*follower.bn.source_statistics(), follower.bn.layout.channels)
+        self.gates = {follower_id: BnGate.of_adaptation(follower.bn)
                       for follower_id, follower in self.followers.items() if gate and follower.bn is not None}
         self.refused: collections.Counter[str] = collections.Counter()
         self.share = share

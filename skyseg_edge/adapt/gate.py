@@ -31,7 +31,12 @@ from __future__ import annotations
 import hashlib
 from collections import OrderedDict
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from skyseg_edge.adapt.bn import CrossDeviceBnAdaptation
 
 #: Reasons the gate refuses a peer's statistics (counted under `rejected.bnstats`).
 REPLAYED = "replayed"
@@ -89,6 +94,11 @@ class BnGate:
         #: digest -> (peer id, frame id) of the payloads let through, oldest first.
         self._seen: OrderedDict[bytes, tuple[int, int]] = OrderedDict()
 
+    @classmethod
+    def of_adaptation(cls, adaptation: CrossDeviceBnAdaptation) -> BnGate:
+        """The gate of a follower whose BN adaptation is `adaptation`: its source statistics and layout."""
+        return cls(*adaptation.source_statistics(), adaptation.layout.channels)
+
     def screen(self, peer_id: int, frame_id: int, means: np.ndarray, variances: np.ndarray) -> str | None:
         """None if peer `peer_id`'s statistics of `frame_id` may enter the bank, else the reason
         (`REPLAYED`, `IMPLAUSIBLE`). A payload let through is remembered for the replay check."""
@@ -97,14 +107,17 @@ class BnGate:
         if self._seen.get(digest, origin) != origin:
             self._seen.move_to_end(digest)  # a replay kept up stays remembered
             return REPLAYED
-        distance = statistics_distance(means, variances, self.source_means, self.source_variances, self.channels)
-        if not distance <= self.bound:
+        if not self.distance(means, variances) <= self.bound:
             return IMPLAUSIBLE
         self._seen[digest] = origin
         self._seen.move_to_end(digest)
         while len(self._seen) > REPLAY_MEMORY:
             self._seen.popitem(last=False)
         return None
+
+    def distance(self, means: np.ndarray, variances: np.ndarray) -> float:
+        """The distance of statistics (C,) from this follower's source statistics (module docstring)."""
+        return statistics_distance(means, variances, self.source_means, self.source_variances, self.channels)
 
     def clear(self) -> None:
         """Forget every peer's payloads (a new mission starts)."""

@@ -98,7 +98,7 @@ class FollowerNode:
         layout = model.bn.layout if model.bn is not None else None
         self._bn_check = {"bn_fingerprint": layout.fingerprint, "bn_channels": layout.total_channels} if layout else {}
         #: The BN gate (`adapt.gate`, `--bn-gate`), None without it or without BN adaptation.
-        self.gate = BnGate(*model.bn.source_statistics(), layout.channels) if layout and config.bn_gate else None
+        self.gate = BnGate.of_adaptation(model.bn) if layout and config.bn_gate else None
         #: (peer, frame) of statistics the gate refused: that peer is not waited for that frame.
         self.bn_refused: dict[tuple[int, int], str] = {}
 
