@@ -45,9 +45,10 @@ IMPLAUSIBLE = "implausible"
 #: Payloads whose digests the gate remembers (64 frames of three peers, and more).
 REPLAY_MEMORY = 256
 
-#: Largest distance (see the module docstring) of statistics the gate lets through: 4 x 5.00,
-#: the largest honest distance on the validation split (frost at severity 5; clean at most 2.23).
-PLAUSIBLE_DISTANCE = 20.0
+#: Largest distance (see the module docstring) of statistics the gate lets through: 4 x 5.001
+#: (20.003), the largest honest distance on the validation split (frost at severity 5; clean at
+#: most 2.23), rounded up.
+PLAUSIBLE_DISTANCE = 20.1
 
 #: eps of the distance: the BN layers' own (torch's default).
 _EPS = 1e-5
