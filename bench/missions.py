@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.harness import REPO_ROOT, BenchError, Options
+from skyseg_edge.config import PAPER_BN_TOPOLOGY
 from skyseg_edge.nodes import stages
 from skyseg_edge.protocol import PAPER_WIRE
 
@@ -78,6 +79,8 @@ class Mission:
     record: bool = False
     #: The result wire (`--wire`, docs/wire-format.md).
     wire: str = PAPER_WIRE
+    #: Where the BN statistics go (`--bn-topology`, docs/algorithms.md).
+    bn_topology: str = PAPER_BN_TOPOLOGY
 
     @property
     def name(self) -> str:
@@ -91,7 +94,7 @@ class Mission:
         return {"name": self.name, "followers": self.followers, "frames": self.frames,
                 "warmup_frames": self.warmup_frames, "camera": self.camera, "capture_hw": list(CAMERAS[self.camera]),
                 "grid": list(self.grid), "device": self.device, "link": self.link, "record": self.record,
-                "wire": self.wire}
+                "wire": self.wire, "bn_topology": self.bn_topology}
 
 
 @dataclass
@@ -165,13 +168,14 @@ def fly(mission: Mission, options: Options, suite: str) -> Flown:
     leader_weights, follower_weights = weights(options)
     out_dir = options.runs_dir / suite / (f"{mission.name}-{mission.camera}-{mission.link.replace(',', '_')}"
                                           + ("-record" if mission.record else "")
-                                          + ("" if mission.wire == PAPER_WIRE else f"-{mission.wire}"))
+                                          + ("" if mission.wire == PAPER_WIRE else f"-{mission.wire}")
+                                          + ("" if mission.bn_topology == PAPER_BN_TOPOLOGY else f"-{mission.bn_topology}"))
     grid = mission.grid
     command = [
         sys.executable, "-m", "skyseg_edge", "swarm", "--quiet", "--no-pictures",
         "--followers", str(mission.followers), "--frames", str(mission.frames), "--out", str(out_dir),
         "--grid", f"{grid[0]}x{grid[1]}", "--camera", mission.camera,
-        "--board", mission.device, "--link", mission.link, "--wire", mission.wire,
+        "--board", mission.device, "--link", mission.link, "--wire", mission.wire, "--bn-topology", mission.bn_topology,
         "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
         "--scene-cache", str(options.runs_dir / "scenes"),
         "--deadline-ms", str(DEADLINE_MS), "--peer-wait-ms", str(PEER_WAIT_MS),

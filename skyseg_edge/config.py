@@ -29,6 +29,14 @@ PAPER_BN_AGGREGATION = "mean"
 #: opt-in: on honest validation data it cost more than 0.2 mIoU points (docs/algorithms.md).
 DEFAULT_BN_AGGREGATION = PAPER_BN_AGGREGATION
 
+#: Where the followers' BN statistics go (`adapt.star`): `all-to-all`, the paper's (each follower
+#: to every other participant), or `star` (each follower to the leader, which returns to each
+#: participant the mean of the others': one payload out and one in per follower and frame).
+ALL_TO_ALL = "all-to-all"
+STAR = "star"
+BN_TOPOLOGIES = (ALL_TO_ALL, STAR)
+PAPER_BN_TOPOLOGY = ALL_TO_ALL
+
 
 def parse_grid(text: str) -> tuple[int, int]:
     """'ROWSxCOLS' -> (rows, cols)."""
@@ -71,12 +79,20 @@ class MissionConfig:
     adapt: bool = True
     bn_aggregation: str = DEFAULT_BN_AGGREGATION
     bn_gate: bool = True
+    bn_topology: str = PAPER_BN_TOPOLOGY
     wire: str = PAPER_WIRE
     leader_weights: str = ""
     follower_weights: str = ""
     swarm: str = DEFAULT_SWARM
     followers: int = 3
     scene_cache: str = ""
+
+    def __post_init__(self) -> None:
+        if self.bn_topology not in BN_TOPOLOGIES:
+            raise ValueError(f"unknown BN topology {self.bn_topology!r}; choose one of {', '.join(BN_TOPOLOGIES)}")
+        if self.bn_topology == STAR and self.bn_aggregation != "mean":
+            raise ValueError(f"--bn-topology star aggregates at the leader with the mean; the {self.bn_aggregation} "
+                             "needs every peer's statistics at each follower (--bn-topology all-to-all)")
 
     @property
     def follower_ids(self) -> range:
@@ -140,6 +156,11 @@ def add_mission_arguments(parser: argparse.ArgumentParser) -> None:
                             "honest capture shows (default; adapt/gate.py)")
     group.add_argument("--no-bn-gate", dest="bn_gate", action="store_false",
                        help="let every well-formed member's BN statistics into the adaptation")
+    group.add_argument("--bn-topology", default=d.bn_topology, choices=BN_TOPOLOGIES,
+                       help="where followers send their BN statistics: all-to-all (to every other participant, "
+                            "the paper's) or star (to the leader, which gates them and returns to each "
+                            "participant the mean of the others'; needs --bn-aggregation mean) "
+                            "(default: %(default)s)")
     group.add_argument("--wire", default=d.wire, choices=WIRES,
                        help="how followers encode their results: paper (int16 labels + float32 probabilities, "
                             "H*W*6 bytes) or compact (uint8 labels + 4-bit confidence, zstd; the leader fuses "

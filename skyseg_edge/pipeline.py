@@ -41,7 +41,8 @@ from skyseg_edge.adapt import (
 )
 from skyseg_edge.adapt.gate import BnGate
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA
-from skyseg_edge.config import DEFAULT_BN_AGGREGATION, MissionConfig
+from skyseg_edge.adapt.star import enter_aggregate, mean_of_others
+from skyseg_edge.config import ALL_TO_ALL, BN_TOPOLOGIES, DEFAULT_BN_AGGREGATION, STAR, MissionConfig
 from skyseg_edge.data import Box
 from skyseg_edge.fusion import FusedMap, Refinement, fuse_refinements
 from skyseg_edge.models import Checkpoint, SegmentationOutput, family, image_to_tensor
@@ -293,25 +294,33 @@ class FollowerTeam:
     """Followers {id: model} in one process with their banks of peer statistics.
 
     `refine` steps each assigned follower with its peers' statistics of earlier frames, then
-    shares every participant's statistics of this frame with every other participant.
+    shares every participant's statistics of this frame with every other participant: directly
+    (`topology` all-to-all, the paper's) or through the leader (star: `adapt.star`).
 
     tamper: {follower id: what it shares in place of its statistics} for a faulty follower (the
     evaluator's byzantine runs); its own adaptation and refinement stay its own.
-    gate: each receiver screens what it receives with its BN gate (`adapt.gate`, a node's
-    `--bn-gate`); `refused` counts what the gates refused, by reason.
+    gate: what is shared is screened with the BN gate (`adapt.gate`, a node's `--bn-gate`): by
+    each receiver in all-to-all, once by the leader in the star; `refused` counts what the gates
+    refused, by reason.
     share: the followers exchange their statistics (the paper's); False: each adapts alone.
     """
 
     def __init__(self, followers: Mapping[int, FollowerModel], *, max_age_frames: int = MAX_PEER_AGE_FRAMES,
                  tamper: Mapping[int, Callable[[BnStatistics], BnStatistics]] | None = None, gate: bool = False,
-                 share: bool = True):
+                 share: bool = True, topology: str = ALL_TO_ALL):
+        if topology not in BN_TOPOLOGIES:
+            raise ValueError(f"unknown BN topology {topology!r}; choose one of {', '.join(BN_TOPOLOGIES)}")
         self.followers = dict(sorted(followers.items()))
         self.banks = {follower_id: PeerStatsBank(max_age_frames) for follower_id in self.followers}
         self.tamper = dict(tamper or {})
-        self.gates = {follower_id: BnGate.of_adaptation(follower.bn)
-                      for follower_id, follower in self.followers.items() if gate and follower.bn is not None}
+        adapting = {follower_id: follower.bn for follower_id, follower in self.followers.items()
+                    if gate and follower.bn is not None}
+        self.gates = {follower_id: BnGate.of_adaptation(bn) for follower_id, bn in adapting.items()}
+        #: The leader's gate in the star: every follower flies the same checkpoint.
+        self.hub_gate = BnGate.of_adaptation(next(iter(adapting.values()))) if adapting and topology == STAR else None
         self.refused: collections.Counter[str] = collections.Counter()
         self.share = share
+        self.topology = topology
 
     def refine(self, frame_id: int, images: Mapping[int, np.ndarray]) -> dict[int, FollowerOutput]:
         """images: {follower id: its capture of the cell it was assigned}, in assignment order."""
@@ -319,20 +328,31 @@ class FollowerTeam:
         for follower_id, image in images.items():
             peers = [stats for _, stats in self.banks[follower_id].for_frame(frame_id)]
             outputs[follower_id] = follower_step(self.followers[follower_id], image, peers=peers)
-        for sender, output in outputs.items():
-            if output.statistics is None or not self.share:
-                continue
-            shared = self.tamper[sender](output.statistics) if sender in self.tamper else output.statistics
-            for receiver in outputs:
-                if receiver == sender:
-                    continue
-                gate = self.gates.get(receiver)
-                reason = gate and gate.screen(sender, frame_id, shared.means, shared.variances)
-                if reason:
-                    self.refused[reason] += 1
-                else:
-                    self.banks[receiver].put(sender, frame_id, shared)
+        if self.share:
+            shared = {sender: self.tamper[sender](output.statistics) if sender in self.tamper else output.statistics
+                      for sender, output in outputs.items() if output.statistics is not None}
+            (self._share_through_leader if self.topology == STAR else self._share_all_to_all)(frame_id, shared)
         return outputs
+
+    def _admitted(self, gate: BnGate | None, sender: int, frame_id: int, shared: BnStatistics) -> bool:
+        reason = gate and gate.screen(sender, frame_id, shared.means, shared.variances)
+        if reason:
+            self.refused[reason] += 1
+        return not reason
+
+    def _share_all_to_all(self, frame_id: int, shared: Mapping[int, BnStatistics]) -> None:
+        for sender, statistics in shared.items():
+            for receiver in shared:
+                if receiver != sender and self._admitted(self.gates.get(receiver), sender, frame_id, statistics):
+                    self.banks[receiver].put(sender, frame_id, statistics)
+
+    def _share_through_leader(self, frame_id: int, shared: Mapping[int, BnStatistics]) -> None:
+        admitted = {sender: statistics for sender, statistics in shared.items()
+                    if self._admitted(self.hub_gate, sender, frame_id, statistics)}
+        for receiver in shared:
+            aggregate = mean_of_others(admitted, receiver)
+            if aggregate is not None:
+                enter_aggregate(self.banks[receiver], frame_id, *aggregate)
 
 
 # ---------------------------------------------------------------------------------------------

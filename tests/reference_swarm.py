@@ -53,7 +53,7 @@ class InProcessSwarm:
                  config: MissionConfig, *, selector: str | None = None):
         self.world = world
         self.leader = leader
-        self.team = FollowerTeam(followers, gate=config.bn_gate)
+        self.team = FollowerTeam(followers, gate=config.bn_gate, topology=config.bn_topology)
         self.config = config
         self.selection = SelectionConfig.of_mission(config)
         if selector is not None:

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from skyseg_edge.config import MissionConfig
-from skyseg_edge.nodes.admission import check_bnstats, check_report, check_request, check_result, payload_limits
-from skyseg_edge.protocol import BnStats, DecodeError, PatchRequest, RefinementResult, encode
+from skyseg_edge.nodes.admission import check_bnaggregate, check_bnstats, check_report, check_request, check_result, payload_limits
+from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult, encode
 from skyseg_edge.transport.counters import ByteCounters
 from skyseg_edge.transport import Inbox, LivelinessEvent, Received, keys
 from skyseg_edge.world import mission_world
@@ -84,6 +84,22 @@ def test_bn_statistics_come_from_another_member():
     check_bnstats(stats(3), CONFIG, own_id=2)
     assert reason_of(check_bnstats, stats(2), CONFIG, own_id=2) == "sender_id"
     assert reason_of(check_bnstats, stats(4), CONFIG, own_id=2) == "sender_id"
+
+
+def test_a_bn_aggregate_names_members_that_flew_its_frame():
+    config = MissionConfig(followers=3, bn_topology="star")
+    halves = np.zeros(2, dtype=np.float16)
+
+    def aggregate(*contributors):
+        return BnAggregate(frame_id=4, follower_id=1, contributors=contributors, layout_fingerprint="l",
+                           means=halves, variances=halves)
+
+    check_bnaggregate(aggregate(2, 3), config, participants=(1, 2, 3))
+    check_bnaggregate(aggregate(3), config, participants=None)  # a frame this follower did not fly
+    for contributors, participants, reason in (((2, 4), None, "contributors"), ((2, 3), (1, 2), "contributors")):
+        with pytest.raises(DecodeError) as refused:
+            check_bnaggregate(aggregate(*contributors), config, participants=participants)
+        assert refused.value.reason == reason
 
 
 def test_a_followers_real_report_passes_and_a_report_the_summary_would_trip_on_is_refused():

@@ -181,12 +181,21 @@ def test_volume_reproduces_the_papers_byte_figures(bench_run):
 
 
 @pytest.mark.slow
-def test_scaling_grows_the_bn_exchange_with_the_followers(bench_run):
+def test_scaling_grows_the_all_to_all_bn_exchange_with_the_followers_and_the_star_not(bench_run):
     record, _ = bench_run("scaling", "--quick", "--followers", "2,5", "--frames", "1", "--warmup-frames", "0",
                           "--link", "ideal")
-    runs = {run["mission"]["followers"]: run for run in record["result"]["runs"]}
-    assert runs[2]["bnstats_data_bytes_per_follower"] == 71_488
-    assert runs[5]["bnstats_data_bytes_per_follower"] == 4 * 71_488 and runs[5]["mission"]["grid"] == [3, 3]
+    runs = {(run["mission"]["bn_topology"], run["mission"]["followers"]): run for run in record["result"]["runs"]}
+    assert set(runs) == {("all-to-all", 2), ("all-to-all", 5), ("star", 2), ("star", 5)}
+    assert runs["all-to-all", 2]["bnstats_data_bytes_per_follower"] == 71_488
+    assert runs["all-to-all", 5]["bnstats_data_bytes_per_follower"] == 4 * 71_488
+    assert runs["all-to-all", 5]["mission"]["grid"] == [3, 3]
+    for followers in (2, 5):
+        star = runs["star", followers]
+        assert star["bnstats_data_bytes_per_follower"] == star["bnaggregate_data_bytes_per_follower"] == 71_488
+    # The swarm's BN payload per frame: 2N payloads in the star, N (N - 1) in all-to-all.
+    payload = {key: run["bn_payload_bytes_per_frame"] for key, run in runs.items()}
+    assert payload["star", 5] / payload["star", 2] == pytest.approx(10 / 4, rel=1e-3)
+    assert payload["all-to-all", 5] / payload["all-to-all", 2] == pytest.approx(20 / 2, rel=1e-3)
     assert all(run["result_data_bytes_per_follower"] == 1_440_000 for run in runs.values())
     assert len(record["plots"]) == 2
 

@@ -133,7 +133,7 @@ def test_the_compose_swarm_flies_in_podman_from_an_offline_image_with_the_papers
     assert summary["frames"] == FRAMES and summary["frames_complete"] == FRAMES
     assert summary["follower_reports"] == ["follower-1", "follower-2", "follower-3"]
     assert summary["followers_unreported"] == []
-    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976}
+    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976, "bnaggregate": 0}
     bnstats = summary["bytes"]["bnstats"]
     assert bnstats["messages"] == 6 * FRAMES and bnstats["data_bytes"] == 6 * FRAMES * 71_488
     assert bnstats["data_bytes"] // bnstats["messages"] == 71_488

@@ -126,7 +126,7 @@ def test_the_compose_swarm_flies_its_frames_in_namespaces(mission):
     # The leader's own summary has the BN statistics that went follower to follower: it asked
     # the followers for their counters at the end of the mission.
     assert summary["follower_reports"] == ["follower-1", "follower-2", "follower-3"]
-    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976}
+    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976, "bnaggregate": 0}
     bnstats = summary["bytes"]["bnstats"]
     assert bnstats["messages"] == 6 * TEST_FRAMES and bnstats["data_bytes"] == 6 * TEST_FRAMES * 71_488
     assert json.loads((results / "status.json").read_text())["state"] == "done"

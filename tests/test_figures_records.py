@@ -70,7 +70,7 @@ def test_bytes_per_follower_per_frame_with_missing_results_and_no_results():
     summary = summarise(records, leader_counters(requests=4, results=1, result_bytes=6 * 100 * 50))
     assert summary["bytes_per_follower_per_frame"]["result"] == 30_000
     nothing = summarise(records, leader_counters(requests=4, results=0))
-    assert nothing["bytes_per_follower_per_frame"] == {"result": 0, "bnstats": 0}
+    assert nothing["bytes_per_follower_per_frame"] == {"result": 0, "bnstats": 0, "bnaggregate": 0}
 
 
 def test_bnstats_per_follower_per_frame_divides_what_followers_sent_by_participations():
@@ -176,7 +176,8 @@ def test_merge_bytes_sums_the_tallies_of_several_nodes_and_ignores_unknown_types
         {},
     ]
     merged = frame_records.merge_bytes(reports, "sent")
-    assert merged == {"patch_request": tally(0, 0, 0), "result": tally(1, 6, 7), "bnstats": tally(5, 30, 37)}
+    assert merged == {"patch_request": tally(0, 0, 0), "result": tally(1, 6, 7), "bnstats": tally(5, 30, 37),
+                      "bnaggregate": tally(0, 0, 0)}
     assert frame_records.merge_bytes(reports, "received")["bnstats"] == tally(0, 0, 0)
 
 
@@ -243,15 +244,16 @@ def test_bytes_per_follower_per_frame_are_whole_bytes_rounded_down():
     reports = [follower_counters(1), follower_counters(1)]
     reports[0]["sent"]["by_type"]["bnstats"] = tally(2, 1000)
     reports[1]["sent"]["by_type"]["bnstats"] = tally(2, 1001)
+    counters["sent"]["by_type"]["bnaggregate"] = tally(3, 2002)  # the star's: what the followers receive
     per_follower = summarise(records, counters, reports, followers=3)["bytes_per_follower_per_frame"]
-    assert per_follower == {"result": 1000, "bnstats": 667}
+    assert per_follower == {"result": 1000, "bnstats": 667, "bnaggregate": 667}
     assert all(type(value) is int for value in per_follower.values())
 
 
 def test_a_mission_without_cells_or_with_one_pixel_of_truth():
     no_cells = [record(0, []), record(1, [])]
     summary = summarise(no_cells, leader_counters(requests=0, results=0), [follower_counters(0)])
-    assert summary["bytes_per_follower_per_frame"] == {"result": 0, "bnstats": 0}
+    assert summary["bytes_per_follower_per_frame"] == {"result": 0, "bnstats": 0, "bnaggregate": 0}
     one_pixel = np.zeros((3, 3), dtype=np.int64)
     one_pixel[1, 1] = 1
     summary = summarise(no_cells, leader_counters(requests=0, results=0), confusion=one_pixel)

@@ -13,6 +13,7 @@ from skyseg_edge.protocol import (
     PAPER_BNSTATS_BYTES,
     PAPER_RESULT_BYTES,
     SCHEMA_VERSION,
+    BnAggregate,
     BnStats,
     DecodeError,
     PatchRequest,
@@ -340,3 +341,35 @@ def test_encoded_size_is_the_payload_size_whatever_the_timestamps():
         size = encoded_size(message, swarm="skyseg", sender="follower-2")
         for device_ms in (0.0, 1.5, 123456789.25):
             assert len(encode(message, swarm="skyseg", sender="follower-2", sent_device_ms=device_ms)) == size
+
+
+def make_bnaggregate(**changes) -> BnAggregate:
+    stats = make_bnstats()
+    fields = dict(frame_id=7, follower_id=1, contributors=(2, 3), layout_fingerprint=FINGERPRINT,
+                  means=stats.means, variances=stats.variances)
+    return BnAggregate(**{**fields, **changes})
+
+
+def test_bnaggregate_round_trips_with_its_contributors_and_the_papers_bytes():
+    aggregate = make_bnaggregate()
+    envelope = decode(encode(aggregate, swarm="skyseg", sender="leader"), expected_type=BnAggregate,
+                      bn_fingerprint=FINGERPRINT, bn_channels=PAPER_BN_CHANNELS)
+    assert envelope.message.contributors == (2, 3) and envelope.message.follower_id == 1
+    np.testing.assert_array_equal(envelope.message.means, aggregate.means)
+    assert envelope.data_bytes == PAPER_BNSTATS_BYTES
+
+
+@pytest.mark.parametrize("contributors, complaint", [
+    ((), "1 to 256"), ((3, 2), "ascending"), ((2, 2), "ascending"), ((1, 2), "addressee"), ((0, 2), "must be in"),
+])
+def test_bnaggregate_refuses_contributors_that_cannot_be(contributors, complaint):
+    with pytest.raises(ValueError, match=complaint):
+        make_bnaggregate(contributors=contributors)
+    payload = with_header(encode(make_bnaggregate(), swarm="skyseg", sender="leader"),
+                          _set("body.contributors", list(contributors)))
+    assert complaint in rejected(payload)
+
+
+def test_bnaggregate_of_another_layout_is_refused():
+    with pytest.raises(DecodeError, match="fingerprint"):
+        decode(encode(make_bnaggregate(), swarm="skyseg", sender="leader"), bn_fingerprint="other-layout")

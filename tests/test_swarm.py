@@ -64,7 +64,7 @@ def test_leader_and_three_followers_fly_frames_with_the_papers_byte_counts(missi
     results, bnstats = summary["bytes"]["result"], summary["bytes"]["bnstats"]
     assert results["messages"] == 3 * TEST_FRAMES and results["data_bytes"] == 3 * TEST_FRAMES * 1_440_000
     assert bnstats["messages"] == 6 * TEST_FRAMES and bnstats["data_bytes"] == 6 * TEST_FRAMES * 71_488
-    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976}
+    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976, "bnaggregate": 0}
     assert summary["bytes"]["patch_request"]["messages"] == 3 * TEST_FRAMES
     assert results["payload_bytes"] < results["data_bytes"] * 1.01
     assert summary["fused_shape"] == [800, 1200]
@@ -117,6 +117,35 @@ def test_swarm_fused_maps_equal_the_in_process_pipeline(mission, weights):
         frame = swarm.run_frame(record["frame"])
         assert [(c["follower"], c["row"], c["col"]) for c in record["cells"]] == \
             [(i, c.row, c.col) for i, c in frame.assignment.items()]
+        digest = hashlib.sha256(np.ascontiguousarray(frame.fused.labels).tobytes()).hexdigest()
+        assert record["fused_sha256"] == digest, f"frame {record['frame']} differs"
+
+
+def test_a_star_mission_sends_one_bn_payload_each_way_and_fuses_the_in_process_stars_maps(weights, tmp_path):
+    """`--bn-topology star` over real processes (mutual TLS and the access list, as by default):
+    each follower sends its statistics once, to the leader, and receives one aggregate; the maps
+    are the in-process star's bit for bit (the same fp16 mean), which adapts as all-to-all within
+    the fp16 rounding of that mean (tests/test_adapt_star.py)."""
+    leader_weights, follower_weights = weights
+    completed = subprocess.run(
+        skyseg("swarm", "--followers", "3", "--frames", str(TEST_FRAMES), "--out", str(tmp_path), "--quiet",
+               "--no-pictures", "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
+               "--corruption", "fog", "--severity", "3", "--bn-topology", "star"),
+        capture_output=True, text=True, timeout=240,
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["frames_complete"] == TEST_FRAMES and summary["rejected"] == {}
+    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 71_488, "bnaggregate": 71_488}
+    assert summary["bytes"]["bnstats"]["messages"] == summary["bytes"]["bnaggregate"]["messages"] == 3 * TEST_FRAMES
+    assert "BN stats 71,488 B, BN aggregate 71,488 B" in completed.stdout
+    torch.set_num_threads(1)
+    config = MissionConfig(corruption="fog", severity=3, bn_topology="star")
+    swarm = InProcessSwarm(mission_world(config), LeaderModel(load_checkpoint(leader_weights), adapt=True),
+                           {i: FollowerModel(load_checkpoint(follower_weights), adapt=True) for i in (1, 2, 3)},
+                           config)
+    for record in frames_written(tmp_path):
+        frame = swarm.run_frame(record["frame"])
         digest = hashlib.sha256(np.ascontiguousarray(frame.fused.labels).tobytes()).hexdigest()
         assert record["fused_sha256"] == digest, f"frame {record['frame']} differs"
 
@@ -207,7 +236,7 @@ def test_a_leader_and_followers_started_by_hand_report_the_whole_swarms_figures(
     assert summary["followers_unreported"] == []
     bnstats = summary["bytes"]["bnstats"]
     assert bnstats["messages"] == 6 * TEST_FRAMES and bnstats["data_bytes"] == 6 * TEST_FRAMES * 71_488
-    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976}
+    assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 142_976, "bnaggregate": 0}
     records = frames_written(tmp_path)
     assert summed_bytes(records, "follower_bytes") == summary["follower_bytes"]
     # What the leader was told is what each follower counted at the end (its --report file).

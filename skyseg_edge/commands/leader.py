@@ -23,6 +23,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_web_argument(parser)
 
 
+def star_hub(args: argparse.Namespace, config, transport):
+    """The leader's `BnHub` in the star BN topology, if the followers share BN statistics (the
+    follower checkpoint gives the layout and the gate's source statistics); else None."""
+    from skyseg_edge.adapt.gate import BnGate
+    from skyseg_edge.config import STAR
+    from skyseg_edge.nodes.bn_hub import BnHub
+    from skyseg_edge.nodes.runtime import load_weights
+    from skyseg_edge.pipeline import FollowerModel
+
+    if config.bn_topology != STAR or not config.adapt:
+        return None
+    follower = FollowerModel(load_weights(config.follower_weights, "follower"), adapt=True)
+    if follower.bn is None:
+        return None
+    return BnHub(transport, config, bn_fingerprint=follower.bn.layout.fingerprint,
+                 bn_channels=follower.bn.layout.total_channels,
+                 gate=BnGate.of_adaptation(follower.bn) if config.bn_gate else None,
+                 wait_s=args.peer_wait_ms / 1000.0)
+
+
 def run(args: argparse.Namespace) -> int:
     import threading
     from pathlib import Path
@@ -62,11 +82,13 @@ def run(args: argparse.Namespace) -> int:
             context = node_context(args, radio)
             model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt,
                                 device=args.torch_device)
-            transport.limit_payloads(payload_limits(context.world, bn_channels=None, wire=context.config.wire))
+            bn_hub = star_hub(args, context.config, transport)
+            transport.limit_payloads(payload_limits(context.world, bn_channels=bn_hub and bn_hub.bn_check["bn_channels"],
+                                                    wire=context.config.wire))
             node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                               frames=args.frames, deadline_ms=args.deadline_ms,
                               out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet,
-                              recorder=recorder, live=live)
+                              recorder=recorder, live=live, bn_hub=bn_hub)
             try:
                 records = node.run(stop, args.wait_s)
                 follower_reports = node.follower_reports(stop)

@@ -12,7 +12,10 @@ acts on a field these checks have not seen.
   member of the swarm.
 - A refinement result (leader): it answers a frame the leader has flown (none from the future)
   and its maps have the mission's capture size.
-- BN statistics (follower): from another member of the swarm.
+- BN statistics (follower): from another member of the swarm. In the star topology (leader,
+  `nodes/bn_hub.py`): from a participant of a frame whose statistics the leader still gathers.
+- A BN aggregate (follower, the star topology): its contributors are members of the swarm, and
+  other participants of that frame when the follower flew it.
 - A follower's report (leader, at the end of the mission): in that follower's name, with counters
   of the shape the summary adds up (tallies of non-negative integers, per type, link and frame).
 
@@ -25,7 +28,7 @@ from __future__ import annotations
 
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import Box
-from skyseg_edge.protocol import BnStats, DecodeError, PatchRequest, RefinementResult
+from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult
 from skyseg_edge.protocol.codec import MAX_HEADER_BYTES
 from skyseg_edge.protocol.compact import COMPACT_WIRE, PAPER_WIRE, max_frame_bytes
 from skyseg_edge.protocol.messages import BN_BYTES_PER_CHANNEL, RESULT_BYTES_PER_PIXEL
@@ -47,7 +50,7 @@ def payload_limits(world: World, bn_channels: int | None, wire: str = PAPER_WIRE
                    else height * width * RESULT_BYTES_PER_PIXEL)
     limits = {keys.RESULT: result_data + _FRAMING_BYTES}
     if bn_channels is not None:
-        limits[keys.BNSTATS] = bn_channels * BN_BYTES_PER_CHANNEL + _FRAMING_BYTES
+        limits[keys.BNSTATS] = limits[keys.BNAGGREGATE] = bn_channels * BN_BYTES_PER_CHANNEL + _FRAMING_BYTES
     return limits
 
 
@@ -101,6 +104,17 @@ def check_bnstats(stats: BnStats, config: MissionConfig, *, own_id: int) -> None
     if stats.sender_id == own_id:
         raise DecodeError(f"BN statistics in the name of this follower ({own_id})", reason="sender_id")
     _members(config, (stats.sender_id,), "sender_id")
+
+
+def check_bnaggregate(aggregate: BnAggregate, config: MissionConfig, *, participants: tuple[int, ...] | None) -> None:
+    """The leader's BN aggregate against the swarm, for the follower it is addressed to;
+    `participants`: those of the aggregate's frame, if this follower flew it."""
+    _members(config, aggregate.contributors, "contributors")
+    if participants is not None:
+        strangers = sorted(set(aggregate.contributors) - set(participants))
+        if strangers:
+            raise DecodeError(f"contributors {strangers} did not fly frame {aggregate.frame_id} "
+                              f"(participants {list(participants)})", reason="contributors")
 
 
 _TALLY_FIELDS = ("messages", "data_bytes", "payload_bytes")

@@ -5,10 +5,12 @@ Per patch request (frame t):
    transport applies the radio model on both sides);
 2. before computing frame t, the follower waits (at most --peer-wait-ms) until it holds the BN
    statistics of its previous frame from every other follower that refined that frame, so the
-   statistics it adapts with do not depend on network timing (see `pipeline.py`);
+   statistics it adapts with do not depend on network timing (see `pipeline.py`); in the star
+   BN topology (`--bn-topology star`, `adapt/star.py`) it waits for the leader's mean of them;
 3. it turns the GPS corners back into a box, captures it, segments it with the peers'
    statistics of earlier frames, sends the refinement to the leader, then its own statistics to
-   each other participant of frame t (results first: the result path never waits for peers).
+   each other participant of frame t, or once to the leader in the star (results first: the
+   result path never waits for peers).
 
 Every message is checked against the mission before it is used (`nodes/admission.py`);
 malformed ones are counted with their reason and dropped. No message moves a barrier that later
@@ -33,15 +35,17 @@ from pathlib import Path
 
 from skyseg_edge.adapt import BnStatistics, PeerStatsBank
 from skyseg_edge.adapt.gate import BnGate
+from skyseg_edge.adapt.star import enter_aggregate
 from skyseg_edge.atomic import write_json_atomic
-from skyseg_edge.config import MissionConfig
+from skyseg_edge.config import STAR, MissionConfig
 from skyseg_edge.data import Box
 from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
 from skyseg_edge.nodes import stages
-from skyseg_edge.nodes.admission import check_bnstats, check_request
+from skyseg_edge.nodes.admission import check_bnaggregate, check_bnstats, check_request
 from skyseg_edge.pipeline import FollowerModel, follower_step
-from skyseg_edge.protocol import BnStats, DecodeError, PatchRequest, RefinementResult
+from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult
 from skyseg_edge.transport import FOLLOWER, LEADER, Delivery, Inbox, LivelinessEvent, Transport
+from skyseg_edge.transport.keys import LEADER_ID
 from skyseg_edge.transport.keys import node_name
 from skyseg_edge.world import World
 
@@ -101,13 +105,19 @@ class FollowerNode:
         self.gate = BnGate.of_adaptation(model.bn) if layout and config.bn_gate else None
         #: (peer, frame) of statistics the gate refused: that peer is not waited for that frame.
         self.bn_refused: dict[tuple[int, int], str] = {}
+        #: The star BN topology: the leader gates and aggregates; frames of the aggregates received.
+        self.star = config.bn_topology == STAR
+        self.bn_aggregated: set[int] = set()
 
     # -- message intake ------------------------------------------------------------------
 
-    def _admit(self, message: PatchRequest | BnStats) -> None:
+    def _admit(self, message: PatchRequest | BnStats | BnAggregate) -> None:
         """The mission's checks of a decoded message (DecodeError if it fails them)."""
         if isinstance(message, PatchRequest):
             check_request(message, self.world, self.config)
+        elif isinstance(message, BnAggregate):
+            flown = self.previous if self.previous is not None and self.previous.frame_id == message.frame_id else None
+            check_bnaggregate(message, self.config, participants=flown and flown.participants)
         else:
             check_bnstats(message, self.config, own_id=self.id)
             reason = self.gate and self.gate.screen(message.sender_id, message.frame_id, message.means,
@@ -130,6 +140,7 @@ class FollowerNode:
             self.bank.clear()
             self.bn_delivery_ms.clear()
             self.bn_refused.clear()
+            self.bn_aggregated.clear()
             if self.gate:
                 self.gate.clear()
             self.previous = None
@@ -146,10 +157,16 @@ class FollowerNode:
             return
         message = delivery.message
         if isinstance(message, BnStats):
-            self.bn_delivery_ms[(message.sender_id, message.frame_id)] = delivery.delivery_device_ms
-            while len(self.bn_delivery_ms) > _BN_DELIVERIES_KEPT:
-                del self.bn_delivery_ms[next(iter(self.bn_delivery_ms))]
+            self._delivered(message.sender_id, message.frame_id, delivery)
             self.bank.put(message.sender_id, message.frame_id, BnStatistics.from_message(message))
+        elif isinstance(message, BnAggregate):
+            for contributor in message.contributors:
+                self._delivered(contributor, message.frame_id, delivery)
+            enter_aggregate(self.bank, message.frame_id, message.contributors, BnStatistics(
+                message.means, message.variances, message.layout_fingerprint))
+            self.bn_aggregated.add(message.frame_id)
+            while len(self.bn_aggregated) > _BN_DELIVERIES_KEPT:
+                self.bn_aggregated.remove(min(self.bn_aggregated))
         elif isinstance(message, PatchRequest):
             if len(self.pending) == MAX_PENDING_REQUESTS:
                 dropped, _ = self.pending.popleft()
@@ -157,6 +174,12 @@ class FollowerNode:
                 log.warning("dropped the waiting request of frame %d: %d newer ones wait",
                             dropped.frame_id, MAX_PENDING_REQUESTS)
             self.pending.append((message, delivery))
+
+    def _delivered(self, peer: int, frame_id: int, delivery: Delivery) -> None:
+        """When (device clock) this follower had `peer`'s statistics of `frame_id` in hand."""
+        self.bn_delivery_ms[(peer, frame_id)] = delivery.delivery_device_ms
+        while len(self.bn_delivery_ms) > _BN_DELIVERIES_KEPT:
+            del self.bn_delivery_ms[next(iter(self.bn_delivery_ms))]
 
     def _drain(self, timeout_s: float) -> None:
         try:
@@ -169,13 +192,15 @@ class FollowerNode:
     def _await_peer_statistics(self, request: PatchRequest, stop: threading.Event) -> list[int]:
         """Drain the inbox until every other participant of `request` that is still alive has
         shared its statistics of that frame, or `--peer-wait-ms` passed; the peers still missing.
-        A peer whose statistics of that frame the BN gate refused has shared them: not waited for."""
+        A peer whose statistics of that frame the BN gate refused has shared them: not waited for.
+        In the star the leader's aggregate of that frame answers for every peer (those it left
+        out were refused or silent at the leader)."""
         frame = request.frame_id
         peers = [p for p in request.participants if p != self.id]
         deadline = time.monotonic() + self.peer_wait_s
 
         def heard(peer: int) -> bool:
-            return self.bank.has(peer, frame) or (peer, frame) in self.bn_refused
+            return self.bank.has(peer, frame) or (peer, frame) in self.bn_refused or frame in self.bn_aggregated
 
         while not stop.is_set() and time.monotonic() < deadline:
             alive = self.transport.alive_followers()
@@ -248,17 +273,20 @@ class FollowerNode:
         result = RefinementResult(frame_id=request.frame_id, follower_id=self.id, patch=request.patch,
                                   labels=output.labels, probabilities=output.probabilities, timings_ms=timings)
         self.transport.send_result(result, sent_device_ms=self.clock.now_ms())
-        if output.statistics is not None:
+        peers = [peer for peer in request.participants if peer != self.id]
+        if output.statistics is not None and peers:
             stats = output.statistics.to_message(request.frame_id, self.id)
-            for peer in request.participants:
-                if peer != self.id:
-                    self.transport.send_bnstats(peer, stats, sent_device_ms=self.clock.now_ms())
+            for to_id in [LEADER_ID] if self.star else peers:
+                self.transport.send_bnstats(to_id, stats, sent_device_ms=self.clock.now_ms())
         self.previous = request
         self.frames_done += 1
 
     def run(self, stop: threading.Event) -> None:
         self.transport.subscribe_patch_requests(self.inbox)
-        self.transport.subscribe_bnstats(self.inbox)
+        if self.star:  # peers' statistics come through the leader only
+            self.transport.subscribe_bnaggregates(self.inbox)
+        else:
+            self.transport.subscribe_bnstats(self.inbox)
         self.transport.subscribe_liveliness(self.inbox)
         self.transport.serve_report(self.report_queries)
         self.transport.prepare_publishers([])

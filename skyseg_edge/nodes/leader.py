@@ -77,7 +77,7 @@ class LeaderNode:
 
     def __init__(self, world, model: LeaderModel, transport: Transport, clock: DeviceClock, *,
                  config: MissionConfig, frames: int, deadline_ms: float, out_dir: Path | None,
-                 pictures: bool = True, show_progress: bool = True, recorder=None, live=None):
+                 pictures: bool = True, show_progress: bool = True, recorder=None, live=None, bn_hub=None):
         self.world = world
         self.model = model
         self.transport = transport
@@ -98,6 +98,8 @@ class LeaderNode:
         self.recorder = recorder
         #: A `LiveView` that follows the mission (`--web`), or None.
         self.live = live
+        #: The star BN topology's `BnHub` (`--bn-topology star`), or None.
+        self.bn_hub = bn_hub
         self.confusion = np.zeros((model.num_classes, model.num_classes), dtype=np.int64)
         self.selection = SelectionConfig.of_mission(config)
         #: The leader's byte counters at the last frame record, for the record's `leader_bytes`.
@@ -251,6 +253,8 @@ class LeaderNode:
         cells = self.world.cells(index)
         geo = self.world.scene(index).geo
         deadline_device_ms = self.clock.now_ms() + self.deadline_s * 1000.0
+        if self.bn_hub is not None:
+            self.bn_hub.expect(frame_id, tuple(sorted(assignment)))
         with self.clock.stage(stages.REQUEST_SEND, times):
             for follower_id, cell in assignment.items():
                 box = cells[cell.index(setup.grid)]
@@ -318,8 +322,7 @@ class LeaderNode:
             "leader_bytes": counter_delta(counted, self._counted),
             # How busy each of the leader's radio channels was since the previous record, on the
             # device clock (emulation/airtime.py); {} without a radio model.
-            "radio": (self.transport.radio.busy(radio_since_ms, recorded_device_ms)
-                      if self.transport.radio is not None else {}),
+            "radio": self.transport.radio_busy(radio_since_ms, recorded_device_ms),
             "late_results": late,
             "miou": round(100 * mean_iou(confusion), 2),
             "fused_shape": list(fused.labels.shape),
@@ -346,10 +349,16 @@ class LeaderNode:
     def follower_reports(self, stop: threading.Event, timeout_s: float = REPORT_WAIT_S) -> dict[int, dict]:
         """Every member's own report (counters of everything it sent and received), asked over
         Zenoh at the end of the mission (`Transport.collect_reports`, checked by
-        `check_report`); a follower that does not answer is named in the log (and the summary)."""
-        if stop.is_set():
-            return {}
-        reports = self.transport.collect_reports(timeout_s, stop, admit=check_report)
+        `check_report`); a follower that does not answer is named in the log (and the summary).
+        The star's hub serves until the reports are in (a follower answers once it has its
+        aggregate of the last frame), then stops."""
+        try:
+            if stop.is_set():
+                return {}
+            reports = self.transport.collect_reports(timeout_s, stop, admit=check_report)
+        finally:
+            if self.bn_hub is not None:
+                self.bn_hub.close()
         missing = [node_name(FOLLOWER, i) for i in self.config.follower_ids if i not in reports]
         if missing:
             log.warning("no report from %s within %.0f s: their counters are not in the summary",
@@ -360,6 +369,8 @@ class LeaderNode:
         """Fly the mission; the frame records."""
         self.transport.subscribe_results(self.inbox)
         self.transport.subscribe_liveliness(self.inbox)
+        if self.bn_hub is not None:
+            self.bn_hub.start()
         self.transport.announce()
         self.wait_for_followers(stop, wait_timeout_s)
         self.write_status("flying")

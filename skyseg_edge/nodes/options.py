@@ -11,7 +11,7 @@ import tempfile
 from pathlib import Path
 
 from skyseg_edge.arguments import UsageError, positive_float, torch_device_name
-from skyseg_edge.config import add_mission_arguments
+from skyseg_edge.config import add_mission_arguments, mission_config_from_args
 from skyseg_edge.data.datasets import DatasetError, open_dataset
 from skyseg_edge.emulation import add_emulation_arguments
 from skyseg_edge.transport.keys import validate_swarm
@@ -30,7 +30,8 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
                             "(default: %(default)s)")
     group.add_argument("--peer-wait-ms", type=positive_float, default=DEFAULT_PEER_WAIT_MS,
                        help="wall ms a follower waits for its peers' BN statistics of its previous frame "
-                            "before it starts the next (default: %(default)s)")
+                            "before it starts the next; in the star BN topology also how long the leader "
+                            "gathers a frame's statistics before it aggregates them (default: %(default)s)")
 
 
 def add_compute_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,7 +45,7 @@ def add_compute_arguments(parser: argparse.ArgumentParser) -> None:
 #: mission file give every node the same options) but does not list them in its --help.
 ROLE_OPTIONS = {
     "leader": ("--leader-weights", "--selector", "--token-score", "--stage-weights", "--fusion", "--deadline-ms"),
-    "follower": ("--follower-weights", "--bn-aggregation", "--bn-gate", "--no-bn-gate", "--peer-wait-ms"),
+    "follower": ("--follower-weights", "--bn-aggregation"),
 }
 
 
@@ -139,11 +140,15 @@ def check_node_arguments(args: argparse.Namespace, command: str) -> None:
     """The values argparse cannot check alone, for `command` (`leader`, `follower` or `swarm`),
     before anything loads: the swarm name is one key chunk, the data set opens and holds the
     frames, the checkpoints and the Zenoh config file named exist, the output folders can be
-    written, a follower's id is one of the swarm's, this torch can use the --torch-device, and
+    written, a follower's id is one of the swarm's, the BN topology fits the aggregation, this torch can use the --torch-device, and
     last, each checkpoint the command flies (named or shipped) segments as many classes as the
     data set has (`check_checkpoint_classes`). Raises UsageError naming the option."""
     if command == "follower" and not 1 <= args.id <= args.followers:
         raise UsageError("--id", f"{args.id} is not a follower of this swarm: ids are 1..{args.followers} (--followers)")
+    try:
+        mission_config_from_args(args)
+    except ValueError as error:  # the mission's options that only make sense together
+        raise UsageError("--bn-topology", str(error)) from None
     try:
         validate_swarm(args.swarm)
     except ValueError as error:

@@ -4,12 +4,14 @@ The leader writes one JSON record per frame to `frames.jsonl` as the frame compl
 end a `summary.json` built from the records and the byte counters of every node:
 
 - `frames`, `frames_complete`, `frames_degraded`, `followers`;
-- `bytes`: per message type (`patch_request`, `result`, `bnstats`) `messages`, `data_bytes`,
-  `payload_bytes`: requests as the leader sent them, results as the leader received them (late
-  ones included), BN stats as the followers sent them (from their own reports);
+- `bytes`: per message type (`patch_request`, `result`, `bnstats`, `bnaggregate`) `messages`,
+  `data_bytes`, `payload_bytes`: requests and BN aggregates (the star topology's) as the leader
+  sent them, results as the leader received them (late ones included), BN stats as the followers
+  sent them (from their own reports);
 - `bytes_per_follower_per_frame`: `result` (data bytes of one refinement: the result data bytes
-  received over the result messages received, late ones in both) and `bnstats` (data bytes one
-  follower sends its peers in one frame);
+  received over the result messages received, late ones in both), `bnstats` (data bytes one
+  follower sends of its BN statistics in one frame: to its peers, or to the leader in the star)
+  and `bnaggregate` (data bytes of the leader's aggregates one follower receives in one frame);
 - `leader_bytes`: the leader's counters per direction (`sent`, `received`), `by_type` and
   `by_link`; the frame records' `leader_bytes` (what each frame added) sum to it;
 - `follower_bytes`: the same for every follower's counters added up (BN statistics both ways,
@@ -41,7 +43,7 @@ import numpy as np
 from skyseg_edge.atomic import write_text_atomic
 from skyseg_edge.metrics import iou_per_class, mean_iou
 
-MESSAGE_TYPES = ("patch_request", "result", "bnstats")
+MESSAGE_TYPES = ("patch_request", "result", "bnstats", "bnaggregate")
 #: The frame records' file in a mission's output folder.
 FRAME_LOG = "frames.jsonl"
 
@@ -198,6 +200,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
         "patch_request": merge_bytes([leader_counters], "sent")["patch_request"],
         "result": merge_bytes([leader_counters], "received")["result"],
         "bnstats": merge_bytes(follower_counters, "sent")["bnstats"],
+        "bnaggregate": merge_bytes([leader_counters], "sent")["bnaggregate"],
     }
     participations = sum(len(r["cells"]) for r in records)
     summary = {
@@ -211,6 +214,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
         "bytes_per_follower_per_frame": {
             "result": sent["result"]["data_bytes"] // sent["result"]["messages"] if sent["result"]["messages"] else 0,
             "bnstats": sent["bnstats"]["data_bytes"] // participations if participations else 0,
+            "bnaggregate": sent["bnaggregate"]["data_bytes"] // participations if participations else 0,
         },
         "latency_ms": stage_statistics(records),
         "overruns": overrun_statistics(records),

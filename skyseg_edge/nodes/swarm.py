@@ -325,9 +325,11 @@ def format_summary(summary: dict) -> str:
         "| --- | ---: | ---: | ---: |",
     ]
     for kind, tally in summary["bytes"].items():
-        lines.append(f"| {kind} | {tally['messages']} | {tally['data_bytes']:,} | {tally['payload_bytes']:,} |")
+        if kind != "bnaggregate" or tally["messages"]:  # the star topology's only
+            lines.append(f"| {kind} | {tally['messages']} | {tally['data_bytes']:,} | {tally['payload_bytes']:,} |")
     per = summary["bytes_per_follower_per_frame"]
-    lines += ["", f"per follower per frame: result {per['result']:,} B, BN stats {per['bnstats']:,} B", "",
+    aggregate = f", BN aggregate {per['bnaggregate']:,} B" if per["bnaggregate"] else ""
+    lines += ["", f"per follower per frame: result {per['result']:,} B, BN stats {per['bnstats']:,} B{aggregate}", "",
               "| stage | wall p50 ms | wall p95 ms | device p50 ms | device p95 ms |",
               "| --- | ---: | ---: | ---: | ---: |"]
     for stage, stats in summary["latency_ms"].items():

@@ -1,4 +1,4 @@
-"""Wire format: PatchRequest, RefinementResult and BnStats; `encode` / `decode` with validation.
+"""Wire format: PatchRequest, RefinementResult, BnStats and BnAggregate; `encode` / `decode` with validation.
 
     payload = encode(message, swarm="skyseg", sender="follower-2", sent_device_ms=...)
     envelope = decode(payload, expected_type=RefinementResult, num_classes=23)
@@ -29,6 +29,7 @@ from skyseg_edge.protocol.messages import (
     PAPER_BNSTATS_BYTES,
     PAPER_RESULT_BYTES,
     RESULT_BYTES_PER_PIXEL,
+    BnAggregate,
     BnStats,
     Message,
     PatchRequest,
@@ -48,6 +49,7 @@ __all__ = [
     "RESULT_BYTES_PER_PIXEL",
     "SCHEMA_VERSION",
     "WIRES",
+    "BnAggregate",
     "BnStats",
     "CompactResult",
     "DecodeError",

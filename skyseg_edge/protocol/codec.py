@@ -30,6 +30,7 @@ from skyseg_edge.protocol.compact import COMPACT_WIRE, PAPER_WIRE, WIRES, Compac
 from skyseg_edge.protocol.fields import as_float, as_int, as_sequence, as_text
 from skyseg_edge.protocol.messages import (
     MESSAGE_TYPES,
+    BnAggregate,
     BnStats,
     Message,
     PatchRequest,
@@ -343,5 +344,5 @@ def _check_contents(
         contents.check_patch_request(message, max_hw=max_hw)
     elif isinstance(message, RefinementResult):
         contents.check_result(message, num_classes=num_classes, max_hw=max_hw)
-    elif isinstance(message, BnStats):
+    elif isinstance(message, (BnStats, BnAggregate)):
         contents.check_bnstats(message, fingerprint=bn_fingerprint, channels=bn_channels)

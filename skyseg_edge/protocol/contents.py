@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from skyseg_edge.protocol.messages import BnStats, PatchRequest, RefinementResult
+from skyseg_edge.protocol.messages import BnAggregate, BnStats, PatchRequest, RefinementResult
 
 #: Largest BN vector accepted: 2**20 channels, ~59x the paper's 17,872 (absurd-size guard).
 MAX_BN_CHANNELS = 1 << 20
@@ -46,7 +46,7 @@ def check_result(
 
 
 def check_bnstats(
-    stats: BnStats,
+    stats: BnStats | BnAggregate,
     *,
     fingerprint: str | None,
     channels: int | None,

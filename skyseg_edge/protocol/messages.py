@@ -1,4 +1,5 @@
-"""The three SkySeg messages: PatchRequest, RefinementResult, BnStats.
+"""The SkySeg messages: PatchRequest, RefinementResult, BnStats, and BnAggregate (the star
+BN topology's, `--bn-topology star`).
 
 Each message is a frozen dataclass whose constructor checks and canonicalises its fields (plain
 Python types, tuples, exact array dtypes and matching shapes), so an invalid message cannot be
@@ -237,9 +238,66 @@ class BnStats:
         return self.means.nbytes + self.variances.nbytes
 
 
-Message = PatchRequest | RefinementResult | BnStats
+def _contributors(value: object, follower_id: int) -> tuple[int, ...]:
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        raise TypeError(f"contributors must be a sequence of follower ids, got {type(value).__name__}")
+    if not 0 < len(value) <= MAX_PARTICIPANTS:
+        raise ValueError(f"contributors names {len(value)} followers, 1 to {MAX_PARTICIPANTS} allowed")
+    ids = tuple(as_int(item, f"contributors[{i}]", minimum=1) for i, item in enumerate(value))
+    if list(ids) != sorted(set(ids)):
+        raise ValueError(f"contributors {ids} are not distinct ids in ascending order")
+    if follower_id in ids:
+        raise ValueError(f"contributors {ids} include the addressee, follower {follower_id}")
+    return ids
+
+
+@dataclass(frozen=True, eq=False)
+class BnAggregate:
+    """Leader -> follower (star BN topology): the mean of the BN statistics of frame `frame_id`
+    that `contributors` (ascending follower ids, never the addressee `follower_id`) shared with
+    the leader.
+
+    `means` and `variances` are float16 (C,) in the layout `layout_fingerprint`, as in BnStats
+    (71,488 data bytes for the paper's model). The follower weighs them as len(contributors)
+    peers' statistics (`adapt.star`).
+    """
+
+    MSG_TYPE: ClassVar[str] = "bnaggregate"
+    ARRAYS: ClassVar[dict[str, tuple[np.dtype, int]]] = BnStats.ARRAYS
+
+    frame_id: int
+    follower_id: int
+    contributors: tuple[int, ...]
+    layout_fingerprint: str
+    means: np.ndarray
+    variances: np.ndarray
+
+    def __post_init__(self) -> None:
+        _set(self, "frame_id", as_int(self.frame_id, "frame_id"))
+        _set(self, "follower_id", as_int(self.follower_id, "follower_id"))
+        _set(self, "contributors", _contributors(self.contributors, self.follower_id))
+        as_text(self.layout_fingerprint, "layout_fingerprint", max_chars=MAX_FINGERPRINT_CHARS)
+        as_array(self.means, "means", BN_DTYPE, 1)
+        as_array(self.variances, "variances", BN_DTYPE, 1)
+        if self.means.shape != self.variances.shape:
+            raise ValueError(
+                f"means ({self.means.size}) and variances ({self.variances.size}) differ in length"
+            )
+
+    @property
+    def channels(self) -> int:
+        return self.means.size
+
+    @property
+    def data_bytes(self) -> int:
+        return self.means.nbytes + self.variances.nbytes
+
+
+Message = PatchRequest | RefinementResult | BnStats | BnAggregate
 
 #: Message classes by their wire `msg_type`.
 MESSAGE_TYPES: dict[str, type[Message]] = {
-    cls.MSG_TYPE: cls for cls in (PatchRequest, RefinementResult, BnStats)
+    cls.MSG_TYPE: cls for cls in (PatchRequest, RefinementResult, BnStats, BnAggregate)
 }

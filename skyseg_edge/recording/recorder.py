@@ -45,7 +45,8 @@ from skyseg_edge.transport import keys
 log = logging.getLogger(__name__)
 
 #: Message type carried on each data key kind.
-MSG_TYPE_OF_KIND = {keys.PATCH: "patch_request", keys.RESULT: "result", keys.BNSTATS: "bnstats"}
+MSG_TYPE_OF_KIND = {keys.PATCH: "patch_request", keys.RESULT: "result", keys.BNSTATS: "bnstats",
+                    keys.BNAGGREGATE: "bnaggregate"}
 #: The install hint when `mcap` is missing.
 INSTALL_HINT = "pip install 'skyseg-edge[record]'"
 
@@ -203,7 +204,7 @@ class MissionRecorder:
         def make():
             schema_id = self._schema(schemas.WIRE_SCHEMA_NAMES[msg_type], schemas.WIRE_ENCODING,
                                      schemas.wire_schema(msg_type))
-            sender_role = keys.LEADER if parsed.kind == keys.PATCH else keys.FOLLOWER
+            sender_role = keys.LEADER if parsed.kind in keys.FROM_LEADER else keys.FOLLOWER
             receiver = keys.LEADER if parsed.kind == keys.RESULT else keys.node_name(keys.FOLLOWER, parsed.ids[0])
             return schema_id, schemas.WIRE_ENCODING, {
                 "key": key, "direction": direction, "msg_type": msg_type, "recorded_by": self.node,

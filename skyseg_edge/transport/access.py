@@ -15,8 +15,11 @@ The table (`ACCESS_TABLE`): one row per message kind and role. `{swarm}` is the 
     patch         follower  subscribe   {swarm}/patch/{id}         (its own requests only)
     result        follower  put         {swarm}/result/{id}
     result        leader    subscribe   {swarm}/result/*
-    bnstats       follower  put         {swarm}/bnstats/*/{id}     (to every peer, from itself)
+    bnstats       follower  put         {swarm}/bnstats/*/{id}     (to every peer or the leader, from itself)
     bnstats       follower  subscribe   {swarm}/bnstats/{id}/*     (to itself, from every peer)
+    bnstats       leader    subscribe   {swarm}/bnstats/0/*        (star topology: from every follower)
+    bnaggregate   leader    put         {swarm}/bnaggregate/*      (star topology: to any follower)
+    bnaggregate   follower  subscribe   {swarm}/bnaggregate/{id}   (star topology: its own aggregates)
     alive         any       token       {swarm}/alive/{role}/{id}  (its own liveliness token)
     alive         any       watch       {swarm}/alive/*/*          (everyone's tokens)
     alive         any       ask         {swarm}/alive/{role}/{id}  (who else holds its token: claim)
@@ -104,6 +107,9 @@ ACCESS_TABLE: tuple[Grant, ...] = (
     Grant(keys.RESULT, keys.LEADER, SUBSCRIBE, ("{swarm}/result/*",)),
     Grant(keys.BNSTATS, keys.FOLLOWER, PUT, ("{swarm}/bnstats/*/{id}",)),
     Grant(keys.BNSTATS, keys.FOLLOWER, SUBSCRIBE, ("{swarm}/bnstats/{id}/*",)),
+    Grant(keys.BNSTATS, keys.LEADER, SUBSCRIBE, ("{swarm}/bnstats/{id}/*",)),
+    Grant(keys.BNAGGREGATE, keys.LEADER, PUT, ("{swarm}/bnaggregate/*",)),
+    Grant(keys.BNAGGREGATE, keys.FOLLOWER, SUBSCRIBE, ("{swarm}/bnaggregate/{id}",)),
     Grant(keys.ALIVE, ANY_ROLE, TOKEN, ("{swarm}/alive/{role}/{id}",)),
     Grant(keys.ALIVE, ANY_ROLE, WATCH, ("{swarm}/alive/*/*",)),
     Grant(keys.ALIVE, ANY_ROLE, ASK, ("{swarm}/alive/{role}/{id}",)),

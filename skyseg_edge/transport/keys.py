@@ -2,7 +2,9 @@
 
     <swarm>/patch/<follower>         leader -> follower      PatchRequest
     <swarm>/result/<follower>        follower -> leader      RefinementResult
-    <swarm>/bnstats/<to>/<from>      follower -> follower    BnStats (one put per peer)
+    <swarm>/bnstats/<to>/<from>      follower -> follower    BnStats (one put per peer; all-to-all)
+                                     follower -> leader      BnStats (<to> = 0; the star topology)
+    <swarm>/bnaggregate/<follower>   leader -> follower      BnAggregate (the star topology)
     <swarm>/alive/<role>/<id>        liveliness token of every node
     <swarm>/members                  the leader's queryable: followers whose tokens it holds
     <swarm>/holder/<role>/<id>       every node's queryable: when it announced itself
@@ -20,6 +22,7 @@ from typing import NamedTuple
 PATCH = "patch"
 RESULT = "result"
 BNSTATS = "bnstats"
+BNAGGREGATE = "bnaggregate"
 ALIVE = "alive"
 MEMBERS = "members"
 HOLDER = "holder"
@@ -35,7 +38,9 @@ LEADER_ID = 0
 _FORBIDDEN_SWARM_CHARS = frozenset("/*$#?")
 _ID = re.compile(r"0|[1-9][0-9]*")
 #: Number of id chunks after `<swarm>/<kind>`.
-_ID_CHUNKS = {PATCH: 1, RESULT: 1, BNSTATS: 2, REPORT: 1}
+_ID_CHUNKS = {PATCH: 1, RESULT: 1, BNSTATS: 2, BNAGGREGATE: 1, REPORT: 1}
+#: Data key kinds the leader puts on (their one id chunk names the follower they go to).
+FROM_LEADER = frozenset({PATCH, BNAGGREGATE})
 
 
 class ParsedKey(NamedTuple):
@@ -48,9 +53,9 @@ class ParsedKey(NamedTuple):
 
     @property
     def sender_id(self) -> int:
-        """The id of the node that puts on this data key: the leader's on a patch key, else the
-        last id (a result's follower, a BN-stat key's sender, a report's follower)."""
-        return LEADER_ID if self.kind == PATCH else self.ids[-1]
+        """The id of the node that puts on this data key: the leader's on a patch or BN-aggregate
+        key, else the last id (a result's follower, a BN-stat key's sender, a report's follower)."""
+        return LEADER_ID if self.kind in FROM_LEADER else self.ids[-1]
 
 
 def validate_swarm(swarm: str) -> str:
@@ -90,6 +95,11 @@ def result_key(swarm: str, follower_id: int) -> str:
 
 def bnstats_key(swarm: str, to_id: int, from_id: int) -> str:
     return f"{validate_swarm(swarm)}/{BNSTATS}/{_id(to_id)}/{_id(from_id)}"
+
+
+def bnaggregate_key(swarm: str, follower_id: int) -> str:
+    """The key of the leader's BN aggregates for follower `follower_id` (the star topology)."""
+    return f"{validate_swarm(swarm)}/{BNAGGREGATE}/{_id(follower_id)}"
 
 
 def report_key(swarm: str, follower_id: int) -> str:

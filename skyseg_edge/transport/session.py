@@ -46,6 +46,7 @@ from skyseg_edge.protocol import (
     DEFAULT_MAX_HW,
     PAPER_WIRE,
     WIRES,
+    BnAggregate,
     BnStats,
     DecodeError,
     Envelope,
@@ -73,9 +74,10 @@ _MESSAGE_CLASS_OF_KIND: dict[str, type[Message]] = {
     keys.PATCH: PatchRequest,
     keys.RESULT: RefinementResult,
     keys.BNSTATS: BnStats,
+    keys.BNAGGREGATE: BnAggregate,
 }
 #: Key kinds whose payloads are large (multi-fragment): they must never be dropped under load.
-_LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS})
+_LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS, keys.BNAGGREGATE})
 #: Largest payload accepted on a key kind unless the node sets its mission's own bound: a
 #: request is a few hundred bytes; results and BN statistics are bounded by the codec's limits.
 DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024}
@@ -125,12 +127,12 @@ def _declare_publisher(session: zenoh.Session, key: str, *, large: bool) -> zeno
 
 def _check_addressing(parsed: keys.ParsedKey, envelope: Envelope) -> None:
     """The key a payload came on must agree with its header and message: the swarm, the
-    follower the key names, and the sender (the leader on a patch key, the key's follower on a
-    result or BN-stat key)."""
+    follower the key names, and the sender (the leader on a patch or BN-aggregate key, the key's
+    follower on a result or BN-stat key)."""
     message = envelope.message
     if envelope.swarm != parsed.swarm:
         raise DecodeError(f"swarm {envelope.swarm!r} in the header, {parsed.swarm!r} in the key")
-    sender = keys.node_name(keys.LEADER if parsed.kind == keys.PATCH else keys.FOLLOWER, parsed.sender_id)
+    sender = keys.node_name(keys.LEADER if parsed.kind in keys.FROM_LEADER else keys.FOLLOWER, parsed.sender_id)
     if envelope.sender != sender:
         raise DecodeError(f"sender {envelope.sender!r} in the header of a message on {sender}'s key", reason="sender")
     if isinstance(message, BnStats):
@@ -189,6 +191,8 @@ class Transport:
         self.max_payload_bytes = dict(DEFAULT_MAX_PAYLOAD_BYTES)
         self._alive = AliveNodes((role, node_id), self.counters, self.members)
         self._lock = threading.Lock()
+        #: The radio model is one timeline: a node's threads (the leader's BN hub) take turns on it.
+        self._radio_lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: list[zenoh.Subscriber] = []
         self._token: zenoh.LivelinessToken | None = None
@@ -312,6 +316,13 @@ class Transport:
         """The leader's answer on `<swarm>/members`, on a Zenoh thread."""
         query.reply(keys.members_key(self.swarm), encode_members(self._alive.followers()))
 
+    def radio_busy(self, since_ms: float, until_ms: float) -> dict:
+        """The radio's busy fractions between two device times (`Radio.busy`); {} without one."""
+        if self.radio is None:
+            return {}
+        with self._radio_lock:
+            return self.radio.busy(since_ms, until_ms)
+
     def limit_payloads(self, max_payload_bytes: Mapping[str, int]) -> None:
         """Refuse payloads larger than these per key kind from now on (`too_large`)."""
         self.max_payload_bytes = {**self.max_payload_bytes, **max_payload_bytes}
@@ -329,7 +340,8 @@ class Transport:
 
     def prepare_publishers(self, follower_ids: Iterable[int]) -> None:
         """Declare now the publishers this node will use towards these followers: the leader's
-        patch-request keys; a follower's own result key and its BN-stat keys to the others.
+        patch-request and BN-aggregate keys; a follower's own result key and its BN-stat keys to
+        the others and to the leader (the star topology's).
 
         Through a router, a peer learns where the subscribers of a key are only after it has
         declared a publisher for it; until the router answers, puts also go to the router,
@@ -338,8 +350,9 @@ class Transport:
         """
         if self.role == keys.LEADER:
             wanted = [keys.patch_key(self.swarm, i) for i in follower_ids]
+            wanted += [keys.bnaggregate_key(self.swarm, i) for i in follower_ids]
         else:
-            wanted = [keys.result_key(self.swarm, self.node_id)]
+            wanted = [keys.result_key(self.swarm, self.node_id), keys.bnstats_key(self.swarm, keys.LEADER_ID, self.node_id)]
             wanted += [keys.bnstats_key(self.swarm, i, self.node_id) for i in follower_ids if i != self.node_id]
         for key in wanted:
             self._publisher(key)
@@ -372,10 +385,17 @@ class Transport:
         return self._send(key, result, receiver=keys.LEADER, sent_device_ms=sent_device_ms)
 
     def send_bnstats(self, to_id: int, stats: BnStats, *, sent_device_ms: float = 0.0) -> int:
-        """Send `stats` to follower `to_id` (one put per peer); returns the payload bytes."""
+        """Send `stats` to follower `to_id` (one put per peer), or to the leader with `to_id` 0
+        (the star topology); returns the payload bytes."""
         key = keys.bnstats_key(self.swarm, to_id, stats.sender_id)
-        receiver = keys.node_name(keys.FOLLOWER, to_id)
+        receiver = keys.LEADER if to_id == keys.LEADER_ID else keys.node_name(keys.FOLLOWER, to_id)
         return self._send(key, stats, receiver=receiver, sent_device_ms=sent_device_ms)
+
+    def send_bnaggregate(self, aggregate: BnAggregate, *, sent_device_ms: float = 0.0) -> int:
+        """Send the leader's `aggregate` to follower `aggregate.follower_id`; the payload bytes."""
+        key = keys.bnaggregate_key(self.swarm, aggregate.follower_id)
+        receiver = keys.node_name(keys.FOLLOWER, aggregate.follower_id)
+        return self._send(key, aggregate, receiver=receiver, sent_device_ms=sent_device_ms)
 
     # -- end-of-mission reports ----------------------------------------------------------
 
@@ -482,7 +502,8 @@ class Transport:
         form = wire_form(message, self.result_wire)  # a compact result is compressed here, once
         if self.radio is not None:
             size = encoded_size(form, swarm=self.swarm, sender=self.node_name)
-            transfer = self.radio.transmit(receiver, size, sent_device_ms)
+            with self._radio_lock:
+                transfer = self.radio.transmit(receiver, size, sent_device_ms)
             start_ms, dropped = transfer.start_ms, transfer.dropped
             if self.realtime:  # its transmission starts once this node's radio is free
                 sent_wall_ns += round((start_ms - sent_device_ms) * 1e6)
@@ -531,6 +552,10 @@ class Transport:
     def subscribe_results(self, inbox: queue.Queue) -> None:
         """Results of every follower go to `inbox` as `Received`."""
         self._subscribe(keys.all_results(self.swarm), keys.RESULT, inbox)
+
+    def subscribe_bnaggregates(self, inbox: queue.Queue) -> None:
+        """The leader's BN aggregates for this follower (the star topology) go to `inbox`."""
+        self._subscribe(keys.bnaggregate_key(self.swarm, self.node_id), keys.BNAGGREGATE, inbox)
 
     def subscribe_bnstats(self, inbox: queue.Queue) -> None:
         """BN stats addressed to this follower go to `inbox` as `Received`."""
@@ -595,7 +620,9 @@ class Transport:
         delivery_ms = envelope.sent_device_ms
         in_hand_ns = received.received_wall_ns
         if self.radio is not None:
-            delivery_ms = self.radio.receive(envelope.sender, envelope.payload_bytes, envelope.sent_device_ms).delivery_ms
+            with self._radio_lock:
+                delivery_ms = self.radio.receive(envelope.sender, envelope.payload_bytes,
+                                                 envelope.sent_device_ms).delivery_ms
             if self.realtime:
                 in_hand_ns = self._hold(envelope, delivery_ms, received.received_wall_ns)
         return Delivery(envelope, in_hand_ns, delivery_ms)
@@ -630,7 +657,7 @@ class Transport:
             log.warning("dropped a sample on unexpected key %s: %s", key, error)
             return
         sender = parsed.sender_id
-        if kind != keys.PATCH and self.members is not None and sender not in self.members:
+        if kind not in keys.FROM_LEADER and self.members is not None and sender not in self.members:
             self.counters.record_malformed(kind, "not_member")
             log.warning("dropped a %s on %s: follower %d is not in the swarm", kind, key, sender)
             return
