@@ -34,6 +34,7 @@ BAD_VALUES = [
     (["follower", "--id", "1", "--peer-wait-ms", "inf"], "--peer-wait-ms", "finite number > 0"),
     (["leader", "--wait-s", "-5"], "--wait-s", "finite number > 0"),
     (["swarm", "--cores", "99"], "--cores", "no core 99 here"),
+    (["swarm", "--bn-topology", "star", "--bn-aggregation", "median"], "--bn-topology", "needs every peer's"),
     (["follower", "--id", "0"], "--id", "positive integer"),
     (["swarm", "--swarm", "a/b"], "--swarm", "must not contain ['/']"),
     (["leader", "--swarm", "sky*"], "--swarm", "must not contain ['*']"),

@@ -23,26 +23,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_web_argument(parser)
 
 
-def star_hub(args: argparse.Namespace, config, transport):
-    """The leader's `BnHub` in the star BN topology, if the followers share BN statistics (the
-    follower checkpoint gives the layout and the gate's source statistics); else None."""
-    from skyseg_edge.adapt.gate import BnGate
-    from skyseg_edge.config import STAR
-    from skyseg_edge.nodes.bn_hub import BnHub
-    from skyseg_edge.nodes.runtime import load_weights
-    from skyseg_edge.pipeline import FollowerModel
-
-    if config.bn_topology != STAR or not config.adapt:
-        return None
-    follower = FollowerModel(load_weights(config.follower_weights, "follower"), adapt=True)
-    if follower.bn is None:
-        return None
-    return BnHub(transport, config, bn_fingerprint=follower.bn.layout.fingerprint,
-                 bn_channels=follower.bn.layout.total_channels,
-                 gate=BnGate.of_adaptation(follower.bn) if config.bn_gate else None,
-                 wait_s=args.peer_wait_ms / 1000.0)
-
-
 def run(args: argparse.Namespace) -> int:
     import threading
     from pathlib import Path
@@ -62,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
     from skyseg_edge.atomic import write_json_atomic
     from skyseg_edge.nodes.admission import payload_limits
+    from skyseg_edge.nodes.bn_hub import BnHub
     from skyseg_edge.nodes.leader import LeaderNode
     from skyseg_edge.nodes.records import FRAME_LOG, summarise, with_follower_bytes, write_frame_log
     from skyseg_edge.nodes.runtime import (load_weights, node_context, node_radio, open_live_view, open_recorder,
@@ -82,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             context = node_context(args, radio)
             model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt,
                                 device=args.torch_device)
-            bn_hub = star_hub(args, context.config, transport)
+            bn_hub = BnHub.of_mission(transport, context.config, wait_s=args.peer_wait_ms / 1000.0)
             transport.limit_payloads(payload_limits(context.world, bn_channels=bn_hub and bn_hub.bn_check["bn_channels"],
                                                     wire=context.config.wire))
             node = LeaderNode(context.world, model, transport, context.clock, config=context.config,

@@ -25,8 +25,10 @@ from dataclasses import dataclass, field
 from skyseg_edge.adapt import BnStatistics
 from skyseg_edge.adapt.gate import BnGate
 from skyseg_edge.adapt.star import mean_of_others
-from skyseg_edge.config import MissionConfig
+from skyseg_edge.config import STAR, MissionConfig
 from skyseg_edge.nodes.admission import check_bnstats
+from skyseg_edge.nodes.runtime import load_weights
+from skyseg_edge.pipeline import FollowerModel
 from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError
 from skyseg_edge.transport import Inbox, Transport
 from skyseg_edge.transport.keys import LEADER_ID
@@ -72,6 +74,19 @@ class BnHub:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bn-hub", daemon=True)
+
+    @classmethod
+    def of_mission(cls, transport: Transport, config: MissionConfig, *, wait_s: float) -> BnHub | None:
+        """The leader's hub in the star BN topology, if the followers share BN statistics (the
+        follower checkpoint gives the layout and the gate's source statistics); else None."""
+        if config.bn_topology != STAR or not config.adapt:
+            return None
+        follower = FollowerModel(load_weights(config.follower_weights, "follower"), adapt=True)
+        if follower.bn is None:
+            return None
+        return cls(transport, config, bn_fingerprint=follower.bn.layout.fingerprint,
+                   bn_channels=follower.bn.layout.total_channels,
+                   gate=BnGate.of_adaptation(follower.bn) if config.bn_gate else None, wait_s=wait_s)
 
     def start(self) -> None:
         self.transport.subscribe_bnstats(self.inbox)
