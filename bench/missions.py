@@ -30,6 +30,7 @@ import numpy as np
 from bench.harness import REPO_ROOT, BenchError, Options
 from skyseg_edge.config import PAPER_BN_TOPOLOGY
 from skyseg_edge.nodes import stages
+from skyseg_edge.presets import PAPER, preset_defaults
 from skyseg_edge.protocol import PAPER_WIRE
 
 #: Capture settings (`--camera`): the paper's SDD (600x400 captures) and FloodNet (400x300).
@@ -77,14 +78,30 @@ class Mission:
     link: str = "ideal"
     #: Every node records its side (`--record`, docs/recording.md).
     record: bool = False
-    #: The result wire (`--wire`, docs/wire-format.md).
-    wire: str = PAPER_WIRE
-    #: Where the BN statistics go (`--bn-topology`, docs/algorithms.md).
-    bn_topology: str = PAPER_BN_TOPOLOGY
+    #: `--preset` (skyseg_edge/presets.py): the result wire, the BN topology and the leader's
+    #: pipelining together.
+    preset: str = PAPER
+    #: The result wire (`--wire`, docs/wire-format.md); None: the preset's.
+    wire: str | None = None
+    #: Where the BN statistics go (`--bn-topology`, docs/algorithms.md); None: the preset's.
+    bn_topology: str | None = None
 
     @property
     def name(self) -> str:
         return mission_name(self.followers)
+
+    def option(self, dest: str):
+        """The value the mission flies with for a preset's option (`wire`, `bn_topology`)."""
+        value = getattr(self, dest)
+        return preset_defaults(self.preset)[dest] if value is None else value
+
+    @property
+    def variant(self) -> str:
+        """What the mission changes from the paper's, for its folder name: '-fast', '-compact-star'."""
+        parts = [] if self.preset == PAPER else [self.preset]
+        parts += [value for dest, paper in (("wire", PAPER_WIRE), ("bn_topology", PAPER_BN_TOPOLOGY))
+                  if (value := getattr(self, dest)) is not None and value != paper]
+        return "".join(f"-{part}" for part in parts)
 
     @property
     def grid(self) -> tuple[int, int]:
@@ -94,7 +111,7 @@ class Mission:
         return {"name": self.name, "followers": self.followers, "frames": self.frames,
                 "warmup_frames": self.warmup_frames, "camera": self.camera, "capture_hw": list(CAMERAS[self.camera]),
                 "grid": list(self.grid), "device": self.device, "link": self.link, "record": self.record,
-                "wire": self.wire, "bn_topology": self.bn_topology}
+                "preset": self.preset, "wire": self.option("wire"), "bn_topology": self.option("bn_topology")}
 
 
 @dataclass
@@ -167,15 +184,15 @@ def fly(mission: Mission, options: Options, suite: str) -> Flown:
     """Run one mission with `python -m skyseg_edge swarm`; raise BenchError if it did not complete."""
     leader_weights, follower_weights = weights(options)
     out_dir = options.runs_dir / suite / (f"{mission.name}-{mission.camera}-{mission.link.replace(',', '_')}"
-                                          + ("-record" if mission.record else "")
-                                          + ("" if mission.wire == PAPER_WIRE else f"-{mission.wire}")
-                                          + ("" if mission.bn_topology == PAPER_BN_TOPOLOGY else f"-{mission.bn_topology}"))
+                                          + ("-record" if mission.record else "") + mission.variant)
     grid = mission.grid
     command = [
         sys.executable, "-m", "skyseg_edge", "swarm", "--quiet", "--no-pictures",
         "--followers", str(mission.followers), "--frames", str(mission.frames), "--out", str(out_dir),
         "--grid", f"{grid[0]}x{grid[1]}", "--camera", mission.camera,
-        "--board", mission.device, "--link", mission.link, "--wire", mission.wire, "--bn-topology", mission.bn_topology,
+        "--board", mission.device, "--link", mission.link, "--preset", mission.preset,
+        *(["--wire", mission.wire] if mission.wire is not None else []),
+        *(["--bn-topology", mission.bn_topology] if mission.bn_topology is not None else []),
         "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
         "--scene-cache", str(options.runs_dir / "scenes"),
         "--deadline-ms", str(DEADLINE_MS), "--peer-wait-ms", str(PEER_WAIT_MS),

@@ -38,7 +38,7 @@ def figures(flown: missions.Flown) -> dict:
     per_follower = summary["bytes_per_follower_per_frame"]
     payload = {kind: tally["payload_bytes"] for kind, tally in summary["bytes"].items()}
     e2e = stage_statistics(flown.measured_records)["e2e"]
-    modelled = mission.bn_topology == ALL_TO_ALL
+    modelled = mission.option("bn_topology") == ALL_TO_ALL
     return {
         "mission": mission.to_json(),
         "command": flown.command,

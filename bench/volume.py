@@ -6,10 +6,12 @@ asserted exactly (the suite fails if any differs), and so are the message counts
 frame sends the same bytes. The header overhead is (payload - data) / data of each message type.
 
 Beside each paper setting (under --quick: L-3F 600x400 only) the same mission flies with
-`--wire compact` (docs/wire-format.md): its result bytes per follower per frame are a column of
-the same table, checked against `COMPACT_TARGET_RESULT_BYTES` at 600x400, with the BN-stat bytes
-and the message counts still exact. Then `codec_timing` encodes and decodes real follower results
-(the follower checkpoint on the first scenes' cells, in this process) in both wires.
+`--preset fast` (compact results, docs/wire-format.md; the star BN topology, docs/algorithms.md;
+the leader's pipelining): its result bytes per follower per frame are a column of the same
+table, checked against `COMPACT_TARGET_RESULT_BYTES` at 600x400, and its BN bytes (71,488 out and
+71,488 in per follower and frame, whatever the swarm's size) and message counts are exact. Then
+`codec_timing` encodes and decodes real follower results (the follower checkpoint on the first
+scenes' cells, in this process) in both wires.
 """
 
 from __future__ import annotations
@@ -21,8 +23,8 @@ from pathlib import Path
 
 from bench import missions, plots
 from bench.harness import FigureMismatch, Options, markdown_table
+from skyseg_edge.presets import FAST
 from skyseg_edge.protocol import (
-    COMPACT_WIRE,
     MESSAGE_TYPES,
     PAPER_BNSTATS_BYTES,
     RESULT_BYTES_PER_PIXEL,
@@ -38,8 +40,8 @@ TITLE = "Transmission volume"
 FRAMES, QUICK_FRAMES = 5, 2
 FOLLOWERS = (1, 2, 3)
 CAMERAS = ("sdd", "floodnet")
-#: Settings also flown in the compact wire: every one, and under --quick L-3F 600x400 only.
-QUICK_COMPACT_SETTINGS = (("sdd", 3),)
+#: Settings also flown with `--preset fast`: every one, and under --quick L-3F 600x400 only.
+QUICK_FAST_SETTINGS = (("sdd", 3),)
 #: The compact wire's target, result data bytes per follower per frame at 600x400 (issue 16).
 COMPACT_TARGET_RESULT_BYTES = 100_000
 #: Real follower results `codec_timing` encodes and decodes (under --quick one), and how often each.
@@ -102,6 +104,7 @@ def figures(flown: missions.Flown) -> dict:
         "per_follower_per_frame": {
             "result_data_bytes": per_follower["result"],
             "bnstats_data_bytes": per_follower["bnstats"],
+            "bnaggregate_data_bytes": per_follower["bnaggregate"],
             "result_payload_bytes": by_type["result"]["payload_bytes_per_message"],
             "bnstats_payload_bytes": by_type["bnstats"]["payload_bytes_per_message"] * (followers - 1),
         },
@@ -127,24 +130,28 @@ def checks(camera: str, followers: int, frames: int, measured: dict) -> list[dic
             for figure, source_name, expected, value in rows]
 
 
-def compact_checks(camera: str, followers: int, frames: int, measured: dict) -> list[dict]:
-    """What a compact mission must show: the paper's BN-stat bytes and message counts, and at
-    600x400 result bytes within the target."""
-    _, bnstats_bytes = expected_bytes_per_follower(camera, followers)[0]
+def fast_checks(camera: str, followers: int, frames: int, measured: dict) -> list[dict]:
+    """What a `--preset fast` mission must show: the star's BN bytes (one payload out and one in
+    per follower and frame, none alone) and message counts, and at 600x400 result bytes within
+    the target."""
+    sharing = followers >= 2
     per_follower, by_type = measured["per_follower_per_frame"], measured["by_type"]
+    bn_bytes = PAPER_BNSTATS_BYTES if sharing else 0
+    bn_messages = followers * frames if sharing else 0
     rows = [
-        ("BN-stat data bytes per follower per frame", "paper", bnstats_bytes, per_follower["bnstats_data_bytes"],
-         bnstats_bytes == per_follower["bnstats_data_bytes"]),
-        ("results sent", "mission", followers * frames, by_type["result"]["messages"],
-         followers * frames == by_type["result"]["messages"]),
-        ("BN-stat messages sent", "mission", followers * (followers - 1) * frames, by_type["bnstats"]["messages"],
-         followers * (followers - 1) * frames == by_type["bnstats"]["messages"]),
+        ("star BN-stat data bytes sent per follower per frame", "star", bn_bytes, per_follower["bnstats_data_bytes"]),
+        ("star BN aggregate data bytes received per follower per frame", "star", bn_bytes,
+         per_follower["bnaggregate_data_bytes"]),
+        ("results sent", "mission", followers * frames, by_type["result"]["messages"]),
+        ("BN-stat messages sent", "mission", bn_messages, by_type["bnstats"]["messages"]),
+        ("BN aggregates sent", "mission", bn_messages, by_type["bnaggregate"]["messages"]),
     ]
+    rows = [(figure, source, expected, value, expected == value) for figure, source, expected, value in rows]
     if camera == "sdd":
         value = per_follower["result_data_bytes"]
         rows.append(("compact fusion data bytes per follower per frame (at most)", "target",
                      COMPACT_TARGET_RESULT_BYTES, value, value <= COMPACT_TARGET_RESULT_BYTES))
-    return [{"setting": f"{missions.mission_name(followers)} {camera} compact", "figure": figure, "source": source,
+    return [{"setting": f"{missions.mission_name(followers)} {camera} fast", "figure": figure, "source": source,
              "expected": expected, "measured": value, "ok": ok}
             for figure, source, expected, value, ok in rows]
 
@@ -183,12 +190,11 @@ def measure(options: Options) -> dict:
             mission = missions.Mission(count, frames, camera=camera)
             measured = figures(missions.fly(mission, options, NAME))
             measured["checks"] = checks(camera, count, frames, measured)
-            if not options.quick or (camera, count) in QUICK_COMPACT_SETTINGS:
-                compact = figures(missions.fly(missions.Mission(count, frames, camera=camera, wire=COMPACT_WIRE),
-                                               options, NAME))
-                compact["checks"] = compact_checks(camera, count, frames, compact)
-                measured["compact"] = compact
-                measured["checks"] += compact["checks"]
+            if not options.quick or (camera, count) in QUICK_FAST_SETTINGS:
+                fast = figures(missions.fly(missions.Mission(count, frames, camera=camera, preset=FAST), options, NAME))
+                fast["checks"] = fast_checks(camera, count, frames, fast)
+                measured["fast"] = fast
+                measured["checks"] += fast["checks"]
             all_checks += measured["checks"]
             settings.append(measured)
     result = {"frames": frames, "settings": settings, "codec": codec_timing(options),
@@ -213,10 +219,12 @@ def markdown(result: dict) -> str:
         expected = {c["figure"]: c for c in measured["checks"]}
         fusion = expected["fusion data bytes per follower per frame"]
         bnstats = expected["BN-stat data bytes per follower per frame"]
-        compact = measured.get("compact")
+        fast = measured.get("fast")
+        fast_per = fast["per_follower_per_frame"] if fast else None
         paper_rows.append([setting, f"{per['result_data_bytes']:,}",
-                           f"{compact['per_follower_per_frame']['result_data_bytes']:,.0f}" if compact else "-",
+                           f"{fast_per['result_data_bytes']:,.0f}" if fast else "-",
                            f"{per['bnstats_data_bytes']:,}",
+                           f"{fast_per['bnstats_data_bytes']:,} / {fast_per['bnaggregate_data_bytes']:,}" if fast else "-",
                            f"{fusion['expected']:,} / {bnstats['expected']:,} ({fusion['source']})",
                            "yes" if all(check["ok"] for check in measured["checks"]) else "**NO**",
                            f"{per['result_payload_bytes']:,}", f"{per['bnstats_payload_bytes']:,}"])
@@ -238,9 +246,10 @@ def markdown(result: dict) -> str:
     return "\n\n".join([
         f"{result['frames']} frames per mission; data bytes are the arrays, payload bytes the whole Zenoh "
         f"payload (header included). {checked} exact checks: {'all passed' if result['all_checks_ok'] else 'FAILED'}.",
-        markdown_table(["setting", "fusion data B / follower / frame", "compact wire: fusion data B",
-                        "BN-stat data B / follower / frame", "expected (paper wire)", "match",
-                        "result payload B", "BN-stat payload B"], paper_rows, right={1, 2, 3, 6, 7}),
+        markdown_table(["setting", "fusion data B / follower / frame", "--preset fast: fusion data B",
+                        "BN-stat data B / follower / frame", "--preset fast: BN data B out / in",
+                        "expected (paper)", "match", "result payload B", "BN-stat payload B"], paper_rows,
+                       right={1, 2, 3, 4, 7, 8}),
         _codec_markdown(result["codec"]),
         markdown_table(["setting", "message", "per frame", "data B", "payload B", "header B", "header overhead"],
                        type_rows, right={2, 3, 4, 5, 6}),

@@ -18,7 +18,7 @@ Keys are the commands' long option names without `--` (`deadline-ms` or `deadlin
 switch is a boolean (`adapt = false` is `--no-adapt`). A top-level key applies to each of the
 three commands that takes the option; a table named after a command (`[swarm]`, `[leader]`,
 `[follower]`) applies to that command alone, over the top level. The command line wins over the
-file, the file over the defaults. A key no command takes, a value its option refuses, a table
+file, the file over a preset (`--preset`, `presets.py`), the preset over the defaults. A key no command takes, a value its option refuses, a table
 of another name: one error line naming the file and the key (exit code 2). Options a command
 requires (`follower --id`) stay on its command line. `skyseg-edge config show` prints the
 merged result.
@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from skyseg_edge.arguments import DeprecatedSpelling, UsageError
+from skyseg_edge.presets import PAPER, preset_defaults
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -118,19 +119,30 @@ def file_defaults(parsers: dict[str, argparse.ArgumentParser], command: str, pat
 
 def parse_with_mission_file(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
     """`parser.parse_args(argv)`; when the command is one of `FILE_COMMANDS` and has `--config
-    FILE`, parsed again over that file's values (the command line wins). `parser` is the whole
-    command line's, with its subcommands; a bad file is the command's usage error (exit 2)."""
+    FILE`, parsed again over that file's values (the command line wins); then, if the command
+    takes `--preset` (`presets.py`) and it names another preset than the defaults', parsed again
+    over the preset's values where neither the command line nor the file gave one. `parser` is
+    the whole command line's, with its subcommands; a bad file is the command's usage error
+    (exit 2)."""
     args = parser.parse_args(argv)
-    path = getattr(args, "config", None)
-    if path is None or args.command not in FILE_COMMANDS:
+    if args.command not in FILE_COMMANDS:
         return args
     parsers = _subcommand_parsers(parser)
-    try:
-        defaults = file_defaults(parsers, args.command, path)
-    except UsageError as error:
-        parsers[args.command].error(" ".join(str(error).split()))
-    parsers[args.command].set_defaults(**defaults)
-    return parser.parse_args(argv)
+    given: dict[str, Any] = {}
+    path = getattr(args, "config", None)
+    if path is not None:
+        try:
+            given = file_defaults(parsers, args.command, path)
+        except UsageError as error:
+            parsers[args.command].error(" ".join(str(error).split()))
+        parsers[args.command].set_defaults(**given)
+        args = parser.parse_args(argv)
+    if getattr(args, "preset", PAPER) != PAPER:
+        own = {action.dest for action in parsers[args.command]._actions}
+        parsers[args.command].set_defaults(**{dest: value for dest, value in preset_defaults(args.preset).items()
+                                              if dest in own and dest not in given})
+        args = parser.parse_args(argv)
+    return args
 
 
 def _subcommand_parsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:

@@ -59,18 +59,24 @@ def test_follower_counts_and_grids():
 
 
 def _flown(mission: missions.Mission, bnstats_bytes_per_peer: int) -> missions.Flown:
-    """What a mission would report, with BN stats of the given size."""
+    """What a mission would report, with BN stats of the given size (sent to each peer, or once to
+    the leader in the star)."""
     n, frames = mission.followers, mission.frames
     height, width = missions.CAMERAS[mission.camera]
-    result_bytes = height * width * 6 if mission.wire == "paper" else 45_000
+    result_bytes = height * width * 6 if mission.option("wire") == "paper" else 45_000
+    star = mission.option("bn_topology") == "star"
+    bn_messages = (n if star and n > 1 else 0) if star else n * (n - 1)
 
     def tally(messages: int, data: int) -> dict:
         return {"messages": messages, "data_bytes": data, "payload_bytes": data + 300 * messages}
 
     by_type = {"patch_request": tally(n * frames, 0), "result": tally(n * frames, n * frames * result_bytes),
-               "bnstats": tally(n * (n - 1) * frames, n * (n - 1) * frames * bnstats_bytes_per_peer)}
+               "bnstats": tally(bn_messages * frames, bn_messages * frames * bnstats_bytes_per_peer),
+               "bnaggregate": tally(bn_messages * frames if star else 0,
+                                    bn_messages * frames * bnstats_bytes_per_peer if star else 0)}
     summary = {"bytes": by_type, "bytes_per_follower_per_frame": {
-        "result": result_bytes, "bnstats": (n - 1) * bnstats_bytes_per_peer}}
+        "result": result_bytes, "bnstats": bn_messages * bnstats_bytes_per_peer // n,
+        "bnaggregate": bn_messages * bnstats_bytes_per_peer // n if star else 0}}
     per_frame = {"result": tally(n, n * result_bytes)}
     report = {"sent": {"by_link": {"leader->follower-1": tally(frames, 0)},
                        "by_frame": {str(f): per_frame for f in range(frames)}}}
@@ -87,13 +93,13 @@ def test_volume_fails_loudly_on_a_wrong_figure(monkeypatch):
     assert volume.expected_bytes_per_follower("floodnet", 3) == ((720_000, 142_976), "paper")
     assert volume.expected_bytes_per_follower("sdd", 5) == ((1_440_000, 4 * 71_488), "formula")
     monkeypatch.setattr(missions, "fly", lambda mission, options, suite: _flown(
-        mission, 71_488) if mission.wire == "paper" else _compact_flown(mission))
+        mission, 71_488) if mission.preset == "paper" else _compact_flown(mission))
     with pytest.raises(FigureMismatch, match="compact fusion data bytes per follower per frame .* 120,000 != 100,000"):
         volume.measure(Options(quick=True))
 
 
 def _compact_flown(mission: missions.Mission) -> missions.Flown:
-    """A compact mission whose results are over the target."""
+    """A `--preset fast` mission whose results are over the target."""
     flown = _flown(mission, 71_488)
     flown.summary["bytes_per_follower_per_frame"]["result"] = 120_000
     return flown
@@ -176,6 +182,11 @@ def test_volume_reproduces_the_papers_byte_figures(bench_run):
         assert (per_follower["result_data_bytes"], per_follower["bnstats_data_bytes"]) == (result_bytes, bnstats_bytes)
         assert all(check["ok"] for check in settings[key]["checks"])
         assert settings[key]["by_type"]["result"]["header_overhead_pct"] < 0.1
+    fast = settings["sdd", 3]["fast"]
+    assert fast["mission"]["preset"] == "fast" and fast["mission"]["bn_topology"] == "star"
+    assert fast["per_follower_per_frame"]["result_data_bytes"] <= 100_000
+    assert fast["per_follower_per_frame"]["bnstats_data_bytes"] == 71_488
+    assert fast["per_follower_per_frame"]["bnaggregate_data_bytes"] == 71_488
     assert record["result"]["all_checks_ok"]
     assert len(record["plots"]) == 1
 

@@ -54,6 +54,23 @@ def test_a_commands_table_wins_over_the_top_level_and_applies_to_it_alone(missio
     assert parse("swarm", "--config", mission).peer_wait_ms != 1234.0
 
 
+@pytest.mark.parametrize("command", [["swarm"], ["leader"], ["follower", "--id", "1"]])
+def test_a_preset_sets_the_wire_the_bn_topology_and_the_pipeline_together(command):
+    paper, fast = parse(*command), parse(*command, "--preset", "fast")
+    assert (paper.wire, paper.bn_topology, paper.pipeline) == ("paper", "all-to-all", False)
+    assert (fast.wire, fast.bn_topology, fast.pipeline) == ("compact", "star", True)
+
+
+def test_the_command_line_and_the_file_win_over_the_preset(tmp_path):
+    path = tmp_path / "mission.toml"
+    path.write_text('preset = "fast"\nwire = "paper"\n')
+    args = parse("swarm", "--config", str(path))
+    assert (args.preset, args.wire, args.bn_topology, args.pipeline) == ("fast", "paper", "star", True)
+    args = parse("swarm", "--config", str(path), "--bn-topology", "all-to-all", "--wire", "compact")
+    assert (args.wire, args.bn_topology, args.pipeline) == ("compact", "all-to-all", True)
+    assert parse("swarm", "--preset", "fast", "--wire", "paper").wire == "paper"
+
+
 def test_the_command_line_wins_over_the_file(mission):
     args = parse("swarm", "--config", mission, "--corruption", "snow", "--adapt", "--grid", "2x2")
     assert (args.corruption, args.adapt, args.grid) == ("snow", True, (2, 2))

@@ -14,6 +14,7 @@ from skyseg_edge.arguments import UsageError, positive_float, torch_device_name
 from skyseg_edge.config import add_mission_arguments, mission_config_from_args
 from skyseg_edge.data.datasets import DatasetError, open_dataset
 from skyseg_edge.emulation import add_emulation_arguments
+from skyseg_edge.presets import add_preset_argument
 from skyseg_edge.transport.keys import validate_swarm
 from skyseg_edge.transport.options import add_zenoh_arguments
 
@@ -50,12 +51,13 @@ ROLE_OPTIONS = {
 
 
 def add_node_arguments(parser: argparse.ArgumentParser, *, zenoh: bool = True, role: str | None = None) -> None:
-    """The option groups of a node process: mission, compute, emulation, Zenoh and timing. The
+    """The option groups of a node process: the preset, mission, compute, emulation, Zenoh and timing. The
     swarm launcher takes them all but Zenoh (it chooses its children's endpoints) and passes
     them on. `--config FILE` gives any of them its value from a mission file (`mission_file`).
     A node of `role` leaves the other role's options (`ROLE_OPTIONS`) out of its --help."""
     parser.add_argument("--config", metavar="FILE",
                         help="a mission file (TOML) with option values; the command line wins (docs/runtime.md)")
+    add_preset_argument(parser)
     add_mission_arguments(parser)
     add_compute_arguments(parser)
     add_emulation_arguments(parser)
