@@ -29,6 +29,7 @@ from bench import (
     bn_normalisation,
     calibration,
     chaos,
+    compression,
     corruptions,
     flops,
     fuzz,
@@ -47,8 +48,8 @@ from bench.harness import RESULTS_DIR, BenchError, Options, run_suite
 #: What `all` runs: the runtime's suites, in this order.
 ALL = tuple(suite.NAME for suite in (volume, latency, scaling, overhead, transport, models, algorithms))
 SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms, kernel,
-                                          calibration, flops, resolution, corruptions, bn_normalisation, bn_gate, chaos,
-                                          soak, fuzz)}
+                                          calibration, flops, resolution, corruptions, bn_normalisation, bn_gate,
+                                          compression, chaos, soak, fuzz)}
 
 
 def follower_counts(text: str) -> tuple[int, ...]:

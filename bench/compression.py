@@ -2,16 +2,16 @@
 with and without Zenoh's own transport compression (`transport/unicast/compression/enabled` on
 both ends).
 
-    python -m bench.compression                # 3 real results, each sent 10 times per variant
-    python -m bench.compression --json PATH
+    python -m bench compression [--quick]      # 3 real results (--quick: 1), each sent 10 times
+                                               # per variant (--quick: 3)
 
-Needs root: it re-runs itself in a new network namespace (`unshare --net`), whose loopback
-carries nothing but this bench's traffic, so the loopback's transmitted bytes (`/proc/net/dev`) are exactly what
-the two Zenoh sessions (the project's configuration, on tcp/127.0.0.1) put on the link: payloads,
-Zenoh framing, TCP/IP headers and the acknowledgements back. The results are real follower
-outputs (the shipped follower checkpoint on the first cells of the synthetic test split's first
-scene, 600x400), encoded as a follower sends them; each put is BLOCK and the counter is read
-once every sample has arrived.
+Needs root: the measurement runs in a new network namespace (`unshare --net`), whose loopback
+carries nothing but this bench's traffic, so the loopback's transmitted bytes (`/proc/net/dev`)
+are exactly what the two Zenoh sessions (the project's configuration, on tcp/127.0.0.1) put on
+the link: payloads, Zenoh framing, TCP/IP headers and the acknowledgements back. The results are
+real follower outputs (the bench's `--follower-weights`, by default the shipped checkpoint, on
+the first cells of the synthetic test split's first scene, 600x400), encoded as a follower sends
+them; each put is BLOCK and the counter is read once every sample has arrived.
 """
 
 from __future__ import annotations
@@ -25,9 +25,14 @@ import threading
 import time
 from pathlib import Path
 
+from bench.harness import BenchError, Options, markdown_table
 from skyseg_edge.protocol import COMPACT_WIRE, PAPER_WIRE, encode
 
-RESULTS, REPEATS = 3, 10
+NAME = "compression"
+TITLE = "Result bytes on the link: the compact wire against Zenoh's transport compression"
+
+RESULTS, QUICK_RESULTS = 3, 1
+REPEATS, QUICK_REPEATS = 10, 3
 #: Per network namespace (sysfs would show the namespace that mounted it).
 NET_DEV = Path("/proc/net/dev")
 COMPRESSION_KEY = "transport/unicast/compression/enabled"
@@ -97,12 +102,11 @@ def wire_bytes(payloads: list[bytes], repeats: int, compression: bool) -> dict:
             "payload_bytes_per_result": sum(map(len, payloads)) / len(payloads)}
 
 
-def measure_inside(results: int, repeats: int) -> dict:
+def measure_inside(follower_weights: str, results: int, repeats: int) -> dict:
     subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
     from bench.missions import follower_results
-    from skyseg_edge.models import DEFAULT_WEIGHTS
 
-    messages, _ = follower_results(DEFAULT_WEIGHTS["follower"], results)
+    messages, _ = follower_results(follower_weights, results)
     rows = []
     for wire in (PAPER_WIRE, COMPACT_WIRE):
         payloads = [encode(message, swarm="skyseg", sender="follower-1", wire=wire) for message in messages]
@@ -112,43 +116,43 @@ def measure_inside(results: int, repeats: int) -> dict:
     return {"results": results, "repeats": repeats, "hw": list(messages[0].hw), "rows": rows}
 
 
+def measure(options: Options) -> dict:
+    """The four variants, measured in a private network namespace (module docstring)."""
+    if os.geteuid() != 0:
+        raise BenchError("the compression suite needs root (a private network namespace, unshare --net)")
+    from bench.missions import weights
+
+    results = QUICK_RESULTS if options.quick else RESULTS
+    repeats = QUICK_REPEATS if options.quick else REPEATS
+    command = ["unshare", "--net", sys.executable, "-m", "bench.compression", "--inside",
+               "--follower-weights", str(weights(options)[1]), "--results", str(results), "--repeats", str(repeats)]
+    completed = subprocess.run(command, capture_output=True, text=True)
+    if completed.returncode != 0:
+        raise BenchError(f"the measurement in its network namespace failed:\n{completed.stderr[-3000:]}")
+    return json.loads(completed.stdout.splitlines()[-1])
+
+
 def markdown(result: dict) -> str:
     height, width = result["hw"]
-    lines = [f"{result['results']} real follower results ({width}x{height}), each put {result['repeats']} times; "
-             "loopback bytes of a private network namespace per result:", "",
-             "| wire | Zenoh transport compression | payload B | on the link B | link / paper |",
-             "| --- | --- | ---: | ---: | ---: |"]
     paper = result["rows"][0]["loopback_bytes_per_result"]
-    for row in result["rows"]:
-        lines.append(f"| {row['wire']} | {'on' if row['transport_compression'] else 'off'} | "
-                     f"{row['payload_bytes_per_result']:,.0f} | {row['loopback_bytes_per_result']:,.0f} | "
-                     f"{row['loopback_bytes_per_result'] / paper:.3f} |")
-    return "\n".join(lines)
+    rows = [[row["wire"], "on" if row["transport_compression"] else "off", f"{row['payload_bytes_per_result']:,.0f}",
+             f"{row['loopback_bytes_per_result']:,.0f}", f"{row['loopback_bytes_per_result'] / paper:.3f}"]
+            for row in result["rows"]]
+    return (f"{result['results']} real follower results ({width}x{height}), each put {result['repeats']} times; "
+            "loopback bytes of a private network namespace per result:\n\n"
+            + markdown_table(["wire", "Zenoh transport compression", "payload B", "on the link B", "link / paper"],
+                             rows, right={2, 3, 4}))
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The measurement inside its namespace (`measure` starts it): one JSON line on stdout."""
     parser = argparse.ArgumentParser(prog="python -m bench.compression", description=__doc__.splitlines()[0])
+    parser.add_argument("--inside", action="store_true", required=True, help=argparse.SUPPRESS)
+    parser.add_argument("--follower-weights", required=True)
     parser.add_argument("--results", type=int, default=RESULTS)
     parser.add_argument("--repeats", type=int, default=REPEATS)
-    parser.add_argument("--json", metavar="PATH", help="write the raw result here too")
-    parser.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if not args.inside:
-        if os.geteuid() != 0:
-            print("error: needs root (a private network namespace, unshare --net)", file=sys.stderr)
-            return 1
-        command = ["unshare", "--net", sys.executable, "-m", "bench.compression", "--inside",
-                   "--results", str(args.results), "--repeats", str(args.repeats)]
-        completed = subprocess.run(command, capture_output=True, text=True)
-        if completed.returncode != 0:
-            print(completed.stderr[-3000:], file=sys.stderr)
-            return completed.returncode
-        result = json.loads(completed.stdout.splitlines()[-1])
-        print(markdown(result))
-        if args.json:
-            Path(args.json).write_text(json.dumps(result, indent=2))
-        return 0
-    print(json.dumps(measure_inside(args.results, args.repeats)))
+    print(json.dumps(measure_inside(args.follower_weights, args.results, args.repeats)))
     return 0
 
 

@@ -212,6 +212,18 @@ def test_scaling_grows_the_all_to_all_bn_exchange_with_the_followers_and_the_sta
 
 
 @pytest.mark.slow
+def test_compression_counts_the_kernels_bytes_of_each_wire_with_and_without_zenohs_compression(bench_run):
+    record, _ = bench_run("compression", "--quick")
+    rows = {(row["wire"], row["transport_compression"]): row["loopback_bytes_per_result"]
+            for row in record["result"]["rows"]}
+    assert set(rows) == {("paper", False), ("paper", True), ("compact", False), ("compact", True)}
+    assert rows["paper", False] > 1_440_000, "the payload and Zenoh's and TCP's framing"
+    assert rows["paper", True] < 0.9 * rows["paper", False]
+    assert rows["compact", False] < 0.1 * rows["paper", False]
+    assert rows["compact", True] == pytest.approx(rows["compact", False], rel=0.02)
+
+
+@pytest.mark.slow
 def test_transport_compares_zenoh_with_tcp(bench_run):
     record, _ = bench_run("transport", "--quick")
     rows = record["result"]["transports"]
