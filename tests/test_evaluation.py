@@ -178,7 +178,8 @@ def test_quick_eval_prints_markdown_and_writes_the_figure(quick_run):
     document, out, stdout = quick_run
     for title in document["titles"].values():
         assert f"### {title}" in stdout
-    assert "| Method | Clean | Fog | Mean (corrupted) | TX2 latency (ms) |" in stdout
+    assert "| Method | Clean | Fog | Mean (corrupted) | TX2 latency, modelled (ms) |" in stdout
+    assert "TX2 latency: modelled, not measured" in stdout and "two TX2 calibration points" in stdout
     assert "1,440,000" in stdout and "142,976" in stdout
     assert "### Claims" in stdout
     figure = out.with_suffix(".png")

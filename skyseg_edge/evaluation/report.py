@@ -35,10 +35,15 @@ from skyseg_edge.provenance import git_commit
 PERCENT_DECIMALS = 2
 LATENCY_DECIMALS = 1
 
+#: Under a table with the latency column: where its figures come from.
+LATENCY_NOTE = ("TX2 latency: modelled, not measured: each model's FLOPs at its input size over one "
+                "throughput per model family, fixed by the paper's two TX2 calibration points (SegFormer-B1 "
+                "and DeepLabv3+ at 600x400, docs/emulation.md); communication not counted, as in the paper.")
+
 #: Column headers of the Markdown tables.
 HEADERS = {
     "clean": "Clean", "snow": "Snow", "fog": "Fog", "frost": "Frost", MEAN: "Mean (corrupted)",
-    "tx2_latency_ms": "TX2 latency (ms)", "fusion_data_bytes": "Fusion data (B)",
+    "tx2_latency_ms": "TX2 latency, modelled (ms)", "fusion_data_bytes": "Fusion data (B)",
     "bnstats_data_bytes": "BN-stat data (B)",
     DROP_FUSED: "Drop, fused (points)", DROP_HONEST_FOLLOWERS: "Drop, followers 1-2 (points)",
     BN_REFUSED: "BN statistics refused",
@@ -114,6 +119,8 @@ def markdown_table(title: str, rows: list[dict]) -> str:
     rule = "| --- | " + " | ".join("---:" for _ in keys) + " |"
     lines = [f"### {title}", "", header, rule]
     lines += ["| " + " | ".join([row["method"], *(_cell(k, row[k]) for k in keys)]) + " |" for row in rows]
+    if "tx2_latency_ms" in keys:
+        lines += ["", LATENCY_NOTE]
     return "\n".join(lines)
 
 
