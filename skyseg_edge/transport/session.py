@@ -59,12 +59,14 @@ from skyseg_edge.protocol import (
     wire_form,
 )
 from skyseg_edge.transport import keys
+from skyseg_edge.transport.claim import IdClaim
 from skyseg_edge.transport.config import ZenohSettings
 from skyseg_edge.transport.counters import RECEIVED, SENT
 from skyseg_edge.transport.inbox import Delivery, Received
 from skyseg_edge.transport.link_loss import CountersWithLinkLoss
 from skyseg_edge.transport.liveliness import AliveNodes
-from skyseg_edge.transport.membership import NONCE_BYTES, decode_holder, decode_members, encode_holder, encode_members
+from skyseg_edge.transport.membership import NONCE_BYTES
+from skyseg_edge.transport.reports import ReportQueries
 from skyseg_edge.transport.zenoh_log import ZenohLogTap
 
 log = logging.getLogger(__name__)
@@ -81,23 +83,9 @@ _LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS, keys.BNAGGREGATE})
 #: Largest payload accepted on a key kind unless the node sets its mission's own bound: a
 #: request is a few hundred bytes; results and BN statistics are bounded by the codec's limits.
 DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024}
-#: Largest follower report the leader reads (a few kB per frame of counters at most).
-MAX_REPORT_BYTES = 4 * 1024 * 1024
-#: How often the leader looks for the stop event while it waits for the followers' reports.
-_REPORT_POLL_S = 0.05
-#: How long `claim` asks between two looks for another holder of this node's id.
-_CLAIM_POLL_S = 0.25
-#: How much longer than its Zenoh lease `claim` waits for the leader to drop a holder this
-#: node cannot reach: the leader notices a silent link within a keep-alive period of the
-#: lease's end (a quarter of the lease by default).
-LEASE_MARGIN = 0.5
 #: In real time, the longest a message is held past its arrival (its transit and its sender's
 #: queueing are far shorter on every profile): a wrong wall stamp can stall a node no longer.
 MAX_HOLD_MS = 10_000.0
-
-
-class NodeIdTaken(RuntimeError):
-    """Another live process of the swarm already holds this node's role and id."""
 
 
 def _open_session(settings: ZenohSettings, config: zenoh.Config | None = None) -> zenoh.Session:
@@ -142,7 +130,7 @@ def _check_addressing(parsed: keys.ParsedKey, envelope: Envelope) -> None:
         raise DecodeError(f"message for follower {message.follower_id} on key for {parsed.ids[0]}")
 
 
-class Transport:
+class Transport(IdClaim, ReportQueries):
     """One node's session: typed sends, subscriptions into a queue, liveliness, byte counters.
 
     `role` is `leader` or `follower`, `node_id` the follower id (0 for the leader), and
@@ -225,97 +213,6 @@ class Transport:
 
     # -- lifecycle -----------------------------------------------------------------------
 
-    def claim(self, wait_s: float) -> None:
-        """Look for `wait_s` seconds whether another live process holds this node's liveliness
-        token (same swarm, role and id); raise `NodeIdTaken` if one does.
-
-        A killed process's token is gone within milliseconds (its connection closes). A holder
-        whose host vanished (stopped, powered off, out of range) keeps its token until its Zenoh
-        lease ends, and in the peer topology only the nodes it was connected to see it: a
-        follower therefore also asks the leader which followers it sees (`<swarm>/members`).
-        A holder the leader sees and this node cannot reach is waited out, with a warning,
-        until the leader drops it; one the leader still sees `LEASE_MARGIN` leases later is
-        refused like a live holder.
-        """
-        started = time.monotonic()
-        unreachable_since: float | None = None
-        while True:
-            if self._live_holders():
-                raise NodeIdTaken(f"{self.node_name} of swarm {self.swarm!r} is already flying: another process "
-                                  f"holds its liveliness token {self._alive_key}; stop it or choose another id")
-            now = time.monotonic()
-            if self.role == keys.FOLLOWER and self.node_id in self._followers_the_leader_sees():
-                if unreachable_since is None:
-                    unreachable_since = now
-                    log.warning("%s of swarm %r: the leader still sees another holder of this id, which this node "
-                                "cannot reach (a host that vanished?); waiting up to %.0f s for its Zenoh lease to "
-                                "end", self.node_name, self.swarm, self._lease_s * (1 + LEASE_MARGIN))
-                elif now - unreachable_since > self._lease_s * (1 + LEASE_MARGIN):
-                    raise NodeIdTaken(f"{self.node_name} of swarm {self.swarm!r} is held by a process the leader "
-                                      f"still sees {now - unreachable_since:.0f} s later, past its Zenoh lease "
-                                      f"({self._lease_s:.0f} s); stop it or choose another id")
-            elif unreachable_since is not None:
-                log.warning("%s of swarm %r: the leader dropped the unreachable holder after %.1f s; flying",
-                            self.node_name, self.swarm, now - unreachable_since)
-                return
-            elif now - started >= wait_s:
-                return
-            time.sleep(_CLAIM_POLL_S)
-
-    def _live_holders(self) -> list[zenoh.Reply]:
-        """Replies to a liveliness query on this node's own token: the holders this node reaches."""
-        return [reply for reply in self._session.liveliness().get(self._alive_key, timeout=_CLAIM_POLL_S)
-                if reply.ok is not None]
-
-    def _followers_the_leader_sees(self) -> frozenset[int]:
-        """The follower ids the leader answers on `<swarm>/members` (none without a leader); an
-        answer that is not a members array is counted as rejected (`members`, `wire`)."""
-        seen: set[int] = set()
-        for reply in self._session.get(keys.members_key(self.swarm), timeout=_CLAIM_POLL_S):
-            if reply.ok is None:
-                continue
-            try:
-                seen |= decode_members(reply.ok.payload.to_bytes())
-            except ValueError as error:
-                self.counters.record_malformed(keys.MEMBERS, "wire")
-                log.warning("ignored an answer on %s: %s", keys.members_key(self.swarm), error)
-        return frozenset(seen)
-
-    def displaced_by(self) -> str | None:
-        """Why this node must stop if another process announced itself with this node's role
-        and id later than this one did (it took the id over while this one was unreachable: a
-        vanished host come back), else None. Asks every holder it reaches
-        (`<swarm>/holder/<role>/<id>`); an answer that is not a holder's is counted as rejected
-        (`holder`, `wire`)."""
-        if self._announced_wall_ns is None:
-            return None
-        later: list[int] = []
-        for reply in self._session.get(keys.holder_key(self.swarm, self.role, self.node_id), timeout=_CLAIM_POLL_S):
-            if reply.ok is None:
-                continue
-            try:
-                nonce, announced_wall_ns = decode_holder(reply.ok.payload.to_bytes())
-            except ValueError as error:
-                self.counters.record_malformed(keys.HOLDER, "wire")
-                log.warning("ignored an answer on %s: %s", reply.ok.key_expr, error)
-                continue
-            if nonce != self._nonce and announced_wall_ns > self._announced_wall_ns:
-                later.append(announced_wall_ns)
-        if not later:
-            return None
-        taken = time.strftime("%H:%M:%S", time.gmtime(min(later) / 1e9))
-        return (f"another process took {self.node_name} of swarm {self.swarm!r} over at {taken} UTC, "
-                f"while this one was unreachable; stopping")
-
-    def _on_holder_query(self, query: zenoh.Query) -> None:
-        """This node's answer on its holder key, on a Zenoh thread."""
-        query.reply(keys.holder_key(self.swarm, self.role, self.node_id),
-                    encode_holder(self._nonce, self._announced_wall_ns))
-
-    def _on_members_query(self, query: zenoh.Query) -> None:
-        """The leader's answer on `<swarm>/members`, on a Zenoh thread."""
-        query.reply(keys.members_key(self.swarm), encode_members(self._alive.followers()))
-
     def radio_busy(self, since_ms: float, until_ms: float) -> dict:
         """The radio's busy fractions between two device times (`Radio.busy`); {} without one."""
         if self.radio is None:
@@ -396,95 +293,6 @@ class Transport:
         key = keys.bnaggregate_key(self.swarm, aggregate.follower_id)
         receiver = keys.node_name(keys.FOLLOWER, aggregate.follower_id)
         return self._send(key, aggregate, receiver=receiver, sent_device_ms=sent_device_ms)
-
-    # -- end-of-mission reports ----------------------------------------------------------
-
-    def serve_report(self, queries: queue.Queue) -> None:
-        """Declare this follower's report queryable (`keys.report_key`). Each query goes to
-        `queries`, for the node to answer with `answer_report` once its counters are complete
-        (a Zenoh thread must not wait for that); a query beyond the queue's size is refused at once."""
-        key = keys.report_key(self.swarm, self.node_id)
-
-        def on_query(query: zenoh.Query) -> None:
-            try:
-                queries.put_nowait(query)
-            except queue.Full:
-                query.reply_err(b"too many report queries waiting")
-                query.drop()
-
-        with self._lock:
-            self._check_open()
-            self._subscribers.append(self._session.declare_queryable(key, on_query))
-
-    def answer_report(self, query: zenoh.Query, report: Mapping) -> None:
-        """Reply to a report query (`serve_report`) with `report` as JSON, and end the query."""
-        try:
-            query.reply(keys.report_key(self.swarm, self.node_id), json.dumps(report).encode("utf-8"))
-        finally:
-            query.drop()
-
-    def collect_reports(self, timeout_s: float, stop: threading.Event | None = None,
-                        admit: Callable[[int, dict], None] | None = None) -> dict[int, dict]:
-        """Ask every follower of the swarm for its report and wait for the answers (all
-        queryables answered, `timeout_s` passed, or `stop` set); the reports by follower id.
-
-        One query per member, on its own key (`<swarm>/report/<id>`): the access list lets
-        follower N answer there only, so a query on `<swarm>/report/*` could not be sent to it.
-        A reply that is not a member's, larger than `MAX_REPORT_BYTES`, not a JSON object, or that
-        `admit(follower_id, report)` refuses (`DecodeError`) is counted as malformed (kind
-        `report`) with its reason and left out."""
-        pending = {follower_id: self._session.get(keys.report_key(self.swarm, follower_id),
-                                                  target=zenoh.QueryTarget.ALL,
-                                                  consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
-                   for follower_id in sorted(self.members or ())}
-        reports: dict[int, dict] = {}
-        deadline = time.monotonic() + timeout_s
-        while pending and time.monotonic() < deadline + 1.0 and not (stop is not None and stop.is_set()):
-            replies_now = [(follower_id, replies) for follower_id, replies in pending.items()]
-            heard = False
-            for follower_id, replies in replies_now:
-                try:
-                    reply = replies.try_recv()
-                except zenoh.ZError:  # its queryables answered, or the query timed out
-                    del pending[follower_id]
-                    continue
-                if reply is None:
-                    continue
-                heard = True
-                if reply.ok is None:
-                    log.warning("a follower refused the report query: %s", reply.err.payload.to_string())
-                    continue
-                try:
-                    sender_id, report = self._read_report(reply.ok, admit)
-                except DecodeError as error:
-                    self.counters.record_malformed(keys.REPORT, error.reason)
-                    log.warning("dropped a report on %s (%s): %s", reply.ok.key_expr, error.reason, error)
-                    continue
-                reports[sender_id] = report
-            if not heard:
-                time.sleep(_REPORT_POLL_S)
-        return reports
-
-    def _read_report(self, sample: zenoh.Sample, admit: Callable[[int, dict], None] | None) -> tuple[int, dict]:
-        try:
-            parsed = keys.parse_key(str(sample.key_expr))
-        except ValueError as error:
-            raise DecodeError(str(error), reason="key") from None
-        if parsed.kind != keys.REPORT:
-            raise DecodeError(f"not a {keys.REPORT} key", reason="key")
-        if self.members is not None and parsed.sender_id not in self.members:
-            raise DecodeError(f"follower {parsed.sender_id} is not in the swarm", reason="not_member")
-        if len(sample.payload) > MAX_REPORT_BYTES:
-            raise DecodeError(f"{len(sample.payload)} bytes, at most {MAX_REPORT_BYTES}", reason="too_large")
-        try:
-            report = json.loads(sample.payload.to_bytes())
-        except ValueError as error:
-            raise DecodeError(f"not JSON: {error}") from None
-        if not isinstance(report, dict):
-            raise DecodeError("not a JSON object")
-        if admit is not None:
-            admit(parsed.sender_id, report)
-        return parsed.sender_id, report
 
     def wait_for_subscribers(self, key: str, timeout_s: float) -> bool:
         """Wait until some subscriber matches `key` (a key built by `keys`); False on timeout."""
