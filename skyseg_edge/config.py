@@ -38,6 +38,13 @@ BN_TOPOLOGIES = (ALL_TO_ALL, STAR)
 PAPER_BN_TOPOLOGY = ALL_TO_ALL
 
 
+def check_bn_topology(topology: str) -> str:
+    """`topology` if it is one of `BN_TOPOLOGIES`, else ValueError."""
+    if topology not in BN_TOPOLOGIES:
+        raise ValueError(f"unknown BN topology {topology!r}; choose one of {', '.join(BN_TOPOLOGIES)}")
+    return topology
+
+
 def parse_grid(text: str) -> tuple[int, int]:
     """'ROWSxCOLS' -> (rows, cols)."""
     try:
@@ -88,9 +95,7 @@ class MissionConfig:
     scene_cache: str = ""
 
     def __post_init__(self) -> None:
-        if self.bn_topology not in BN_TOPOLOGIES:
-            raise ValueError(f"unknown BN topology {self.bn_topology!r}; choose one of {', '.join(BN_TOPOLOGIES)}")
-        if self.bn_topology == STAR and self.bn_aggregation != "mean":
+        if check_bn_topology(self.bn_topology) == STAR and self.bn_aggregation != "mean":
             raise ValueError(f"--bn-topology star aggregates at the leader with the mean; the {self.bn_aggregation} "
                              "needs every peer's statistics at each follower (--bn-topology all-to-all)")
 

@@ -42,7 +42,7 @@ from skyseg_edge.adapt import (
 from skyseg_edge.adapt.gate import BnGate
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA
 from skyseg_edge.adapt.star import enter_aggregate, mean_of_others
-from skyseg_edge.config import ALL_TO_ALL, BN_TOPOLOGIES, DEFAULT_BN_AGGREGATION, STAR, MissionConfig
+from skyseg_edge.config import ALL_TO_ALL, DEFAULT_BN_AGGREGATION, STAR, MissionConfig, check_bn_topology
 from skyseg_edge.data import Box
 from skyseg_edge.fusion import FusedMap, Refinement, fuse_refinements
 from skyseg_edge.models import Checkpoint, SegmentationOutput, family, image_to_tensor
@@ -308,19 +308,19 @@ class FollowerTeam:
     def __init__(self, followers: Mapping[int, FollowerModel], *, max_age_frames: int = MAX_PEER_AGE_FRAMES,
                  tamper: Mapping[int, Callable[[BnStatistics], BnStatistics]] | None = None, gate: bool = False,
                  share: bool = True, topology: str = ALL_TO_ALL):
-        if topology not in BN_TOPOLOGIES:
-            raise ValueError(f"unknown BN topology {topology!r}; choose one of {', '.join(BN_TOPOLOGIES)}")
+        self.topology = check_bn_topology(topology)
         self.followers = dict(sorted(followers.items()))
         self.banks = {follower_id: PeerStatsBank(max_age_frames) for follower_id in self.followers}
         self.tamper = dict(tamper or {})
         adapting = {follower_id: follower.bn for follower_id, follower in self.followers.items()
                     if gate and follower.bn is not None}
-        self.gates = {follower_id: BnGate.of_adaptation(bn) for follower_id, bn in adapting.items()}
-        #: The leader's gate in the star: every follower flies the same checkpoint.
+        #: Each receiver's gate in all-to-all; the leader's one in the star (every follower flies
+        #: the same checkpoint).
+        self.gates = {follower_id: BnGate.of_adaptation(bn) for follower_id, bn in adapting.items()
+                      if topology == ALL_TO_ALL}
         self.hub_gate = BnGate.of_adaptation(next(iter(adapting.values()))) if adapting and topology == STAR else None
         self.refused: collections.Counter[str] = collections.Counter()
         self.share = share
-        self.topology = topology
 
     def refine(self, frame_id: int, images: Mapping[int, np.ndarray]) -> dict[int, FollowerOutput]:
         """images: {follower id: its capture of the cell it was assigned}, in assignment order."""

@@ -44,8 +44,7 @@ from skyseg_edge.nodes import stages
 from skyseg_edge.nodes.admission import check_bnaggregate, check_bnstats, check_request
 from skyseg_edge.pipeline import FollowerModel, follower_step
 from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult
-from skyseg_edge.transport import FOLLOWER, LEADER, Delivery, Inbox, LivelinessEvent, Transport
-from skyseg_edge.transport.keys import LEADER_ID
+from skyseg_edge.transport import FOLLOWER, LEADER, LEADER_ID, Delivery, Inbox, LivelinessEvent, Transport
 from skyseg_edge.transport.keys import node_name
 from skyseg_edge.world import World
 
