@@ -10,9 +10,11 @@ The critical path of a frame (`critical_path`) splits its end-to-end time into p
 exactly: the leader's stages, and for the follower whose result arrived last its stages plus
 the time from the leader's first request to that result that is in none of them (`waiting`:
 the requests sent before its own, queues, its wait for peers' BN statistics, the leader's
-decode). The frame records carry no arrival times, so the last follower is the one with the
-longest recorded path (request transit + capture + inference + postprocess + result transit);
-with requests sent together this is the last to arrive unless another follower started late.
+decode). Under --pipeline a frame's `previous_frame` (its forward pass done, waiting for the
+leader to finish the previous frame) is a part of its own. The frame
+records carry no arrival times, so the last follower is the one with the longest recorded path
+(request transit + capture + inference + postprocess + result transit); with requests sent
+together this is the last to arrive unless another follower started late.
 """
 
 from __future__ import annotations
@@ -48,8 +50,8 @@ STOP_GRACE_S = 30
 GRID_FOR_FOLLOWERS = ((4, (2, 2)), (9, (3, 3)))
 
 #: Critical-path parts, in frame order; `MODEL_PARTS` are model inference, the rest overhead.
-PARTS = ("capture", "leader_inference", "selection", "request", "follower_inference", "result_transit",
-         "waiting", "fusion", "other")
+PARTS = ("capture", "leader_inference", "previous_frame", "selection", "request", "follower_inference",
+         "result_transit", "waiting", "fusion", "other")
 MODEL_PARTS = ("leader_inference", "follower_inference")
 
 
@@ -85,22 +87,27 @@ class Mission:
     wire: str | None = None
     #: Where the BN statistics go (`--bn-topology`, docs/algorithms.md); None: the preset's.
     bn_topology: str | None = None
+    #: The leader segments the next frame while it finishes this one (`--pipeline`, docs/runtime.md); None: the preset's.
+    pipeline: bool | None = None
 
     @property
     def name(self) -> str:
         return mission_name(self.followers)
 
     def option(self, dest: str):
-        """The value the mission flies with for a preset's option (`wire`, `bn_topology`)."""
+        """The value the mission flies with for a preset's option (`wire`, `bn_topology`, `pipeline`)."""
         value = getattr(self, dest)
         return preset_defaults(self.preset)[dest] if value is None else value
 
     @property
     def variant(self) -> str:
-        """What the mission changes from the paper's, for its folder name: '-fast', '-compact-star'."""
+        """What the mission changes from the paper's, for its folder name: '-fast', '-compact-star',
+        '-pipeline', '-fast-unpipelined'."""
         parts = [] if self.preset == PAPER else [self.preset]
         parts += [value for dest, paper in (("wire", PAPER_WIRE), ("bn_topology", PAPER_BN_TOPOLOGY))
                   if (value := getattr(self, dest)) is not None and value != paper]
+        if self.pipeline is not None and self.pipeline != preset_defaults(self.preset)["pipeline"]:
+            parts.append("pipeline" if self.pipeline else "unpipelined")
         return "".join(f"-{part}" for part in parts)
 
     @property
@@ -111,7 +118,8 @@ class Mission:
         return {"name": self.name, "followers": self.followers, "frames": self.frames,
                 "warmup_frames": self.warmup_frames, "camera": self.camera, "capture_hw": list(CAMERAS[self.camera]),
                 "grid": list(self.grid), "device": self.device, "link": self.link, "record": self.record,
-                "preset": self.preset, "wire": self.option("wire"), "bn_topology": self.option("bn_topology")}
+                "preset": self.preset, "wire": self.option("wire"), "bn_topology": self.option("bn_topology"),
+                "pipeline": self.option("pipeline")}
 
 
 @dataclass
@@ -193,6 +201,7 @@ def fly(mission: Mission, options: Options, suite: str) -> Flown:
         "--board", mission.device, "--link", mission.link, "--preset", mission.preset,
         *(["--wire", mission.wire] if mission.wire is not None else []),
         *(["--bn-topology", mission.bn_topology] if mission.bn_topology is not None else []),
+        *([] if mission.pipeline is None else ["--pipeline" if mission.pipeline else "--no-pipeline"]),
         "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
         "--scene-cache", str(options.runs_dir / "scenes"),
         "--deadline-ms", str(DEADLINE_MS), "--peer-wait-ms", str(PEER_WAIT_MS),
@@ -256,9 +265,11 @@ def critical_path(record: dict, clock: str) -> dict[str, float]:
         "request": of(stages.REQUEST_TRANSIT),
         "follower_inference": of(stages.FOLLOWER_INFERENCE) + of(stages.FOLLOWER_POSTPROCESS),
         "result_transit": of(stages.RESULT_TRANSIT),
+        "previous_frame": stage.get(stages.PREVIOUS_FRAME, 0.0),  # --pipeline only
         "waiting": stage[stages.REQUEST_SEND] + stage[stages.RESULT_WAIT] - path[last],
         "fusion": stage[stages.FUSION],
-        "other": stage[stages.E2E] - sum(stage[name] for name in stages.LEADER_STAGES),
+        "other": (stage[stages.E2E] - stage.get(stages.PREVIOUS_FRAME, 0.0)
+                  - sum(stage[name] for name in stages.LEADER_STAGES)),
     }
     return {**parts, "e2e": stage[stages.E2E], "last_follower": last}
 

@@ -72,6 +72,11 @@ class SelectionConfig:
     def of_mission(cls, config: MissionConfig) -> SelectionConfig:
         return cls(config.selector, tuple(config.stage_weights), config.token_score)
 
+    @property
+    def uses_attention(self) -> bool:
+        """Whether the selector reads the attention maps (the forward pass must return them)."""
+        return selector(self.selector).uses_attention
+
 
 def selection_rng(seed: int, frame_id: int) -> np.random.Generator:
     """The random selector's generator for one frame: the same in every process that selects."""
@@ -215,7 +220,7 @@ def leader_step(leader: LeaderModel, image: np.ndarray, *, fused_hw: tuple[int, 
                 selection: SelectionConfig = SelectionConfig(), **choice) -> LeaderOutput:
     """Segment the leader's capture (H_L, W_L, 3) and choose cells: `leader_forward` with the
     attention maps the selector needs, then `select_cells` (choice: its grid, k, rng, ground_truth)."""
-    forward = leader_forward(leader, image, fused_hw=fused_hw, attention=selector(selection.selector).uses_attention)
+    forward = leader_forward(leader, image, fused_hw=fused_hw, attention=selection.uses_attention)
     return select_cells(forward, selection=selection, **choice)
 
 

@@ -8,8 +8,10 @@ which follower flies there, so the result does not depend on the assignment of c
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +38,8 @@ from skyseg_edge.data import (
 
 #: Camera ids in capture seeds: the leader, followers (which add the box corner), and the
 #: single high-cost UAV of the baselines.
+#: Scenes a World keeps in memory: the one being fused and the next one being captured.
+RECENT_SCENES = 2
 _LEADER_CAMERA = 0
 _FOLLOWER_CAMERA = 1
 _SINGLE_UAV_CAMERA = 2
@@ -78,7 +82,10 @@ class World:
         self.weather = weather
         self.seed = seed
         self.cache_dir = Path(cache_dir) if cache_dir else None
-        self._last: tuple[int, Scene] | None = None
+        #: The scenes used last, newest last: a pipelined leader (`--pipeline`) captures the
+        #: next scene on another thread while it fuses this one.
+        self._recent: collections.OrderedDict[int, Scene] = collections.OrderedDict()
+        self._recent_lock = threading.Lock()
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -88,11 +95,17 @@ class World:
         return tuple(self.dataset.class_names)
 
     def scene(self, index: int) -> Scene:
-        """Scene `index` of the split (the last one is kept in memory)."""
-        if self._last is not None and self._last[0] == index:
-            return self._last[1]
+        """Scene `index` of the split (the last `RECENT_SCENES` are kept in memory); safe to call
+        from several threads."""
+        with self._recent_lock:
+            if index in self._recent:
+                self._recent.move_to_end(index)
+                return self._recent[index]
         scene = self._cached(index) if self.cache_dir else self.dataset[index]
-        self._last = (index, scene)
+        with self._recent_lock:
+            self._recent[index] = scene
+            while len(self._recent) > RECENT_SCENES:
+                self._recent.popitem(last=False)
         return scene
 
     def _cached(self, index: int) -> Scene:

@@ -48,6 +48,35 @@ def test_critical_path_parts_add_up_to_e2e_and_take_the_longest_follower():
     assert path["leader_inference"] == pytest.approx(340.0)
 
 
+def test_a_pipelined_frames_wait_for_the_previous_frame_is_a_part_and_the_parts_still_add_up():
+    # The forward pass was done 30 ms before the leader had fused the previous frame.
+    leader = {"leader_capture": 0.0, "leader_inference": 374.0, "upsample": 0.0, "previous_frame": 30.0,
+              "selection": 5.0, "request_send": 1.0, "result_wait": 251.0, "fusion": 6.0, "e2e": 670.0}
+    path = missions.critical_path(_record({"follower-1": 250.0}, leader), "wall_ms")
+    assert sum(path[part] for part in missions.PARTS) == pytest.approx(path["e2e"])
+    assert path["previous_frame"] == pytest.approx(30.0)
+    assert path["waiting"] == pytest.approx(1.0 + 251.0 - 250.0)
+    assert path["other"] == pytest.approx(670.0 - 30.0 - 374.0 - 5.0 - 1.0 - 251.0 - 6.0)
+
+
+def test_latency_puts_each_variant_beside_the_paper_run_of_its_mission():
+    from bench import latency
+
+    def run(variant: str, device_fps: float, e2e_p50: float, link: str = "ideal") -> dict:
+        return {"mission": {"name": "L-3F", "link": link}, "variant": variant,
+                "throughput": {"device_fps": device_fps, "wall_fps": device_fps / 4},
+                "stages_ms": {"e2e": {"device_p50": e2e_p50}, "leader_inference": {"device_p50": 374.3},
+                              "follower_inference": {"device_p50": 172.6}}}
+
+    runs = [run("paper", 1.6, 600.0), run("pipelined", 2.4, 630.0), run("paper", 0.5, 2000.0, "wifi-a2a"),
+            run("fast", 1.6, 620.0, "wifi-a2a")]
+    assert latency._throughput_rows(runs) == [
+        ["L-3F ideal", "pipelined", "1.60", "2.40", "1.50x", "600.0", "630.0", "1.05x", "0.400", "0.600"],
+        ["L-3F wifi-a2a", "fast", "0.50", "1.60", "3.20x", "2000.0", "620.0", "0.31x", "0.125", "0.400"]]
+    assert latency._label(runs[1]) == "L-3F ideal pipelined" and latency._label(runs[0]) == "L-3F ideal"
+    assert latency.floor_ms(runs[3]) == pytest.approx(546.9)
+
+
 def test_follower_counts_and_grids():
     assert follower_counts("1,3,5") == (1, 3, 5)
     assert follower_counts("1-3,5") == (1, 2, 3, 5)

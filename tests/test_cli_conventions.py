@@ -204,12 +204,15 @@ def test_a_node_lists_the_mission_and_its_own_options_not_the_other_roles_yet_ac
     parser = build_parser()
     node = {"leader": ["leader"], "follower": ["follower", "--id", "1"]}[role]
     sub = parser.parse_args(node)._command_parser
-    shown = sub.format_help()
-    assert "--corruption" in shown and "--followers" in shown, "the mission options"
+    # The options --help lists, each on a line of its own (another option's help may name one:
+    # --preset's names what it sets).
+    shown = {line.split()[0].rstrip(",") for line in sub.format_help().splitlines() if line.startswith("  --")}
+    assert {"--corruption", "--followers"} <= shown, "the mission options"
     assert all(option in shown for option in ROLE_OPTIONS[role]), "its own"
     assert not any(option in shown for option in ROLE_OPTIONS[other]), "not the other role's"
     given = {"--leader-weights": "x.pt", "--follower-weights": "x.pt", "--selector": "random", "--token-score": "peak",
              "--stage-weights": "0.25,0.25,0.25,0.25", "--fusion": "replacement", "--deadline-ms": "5",
-             "--bn-aggregation": "median", "--bn-gate": None, "--no-bn-gate": None, "--peer-wait-ms": "5"}
+             "--pipeline": None, "--bn-aggregation": "median", "--bn-gate": None, "--no-bn-gate": None,
+             "--peer-wait-ms": "5"}
     parser.parse_args(node + [word for option in ROLE_OPTIONS[other]
                               for word in (option, given[option]) if word is not None])

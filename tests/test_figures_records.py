@@ -169,6 +169,35 @@ def test_summary_fields_and_extra():
     assert summary["config"] == {"seed": 1}
 
 
+def test_throughput_is_the_frames_over_the_span_from_the_first_capture_to_the_last_fusion():
+    # Four pipelined frames on the device clock: captured every 400 ms from 0, each fused 800 ms
+    # after its capture, so the last fusion is at 1200 + 800 = 2000 ms. Their e2e times sum to
+    # 3200 ms (they overlap), and there are 3 intervals between 4 frames.
+    captures_ms = [0.0, 400.0, 800.0, 1200.0]
+    e2e_ms = 800.0
+    span_ms = captures_ms[-1] + e2e_ms - captures_ms[0]
+    rate = frame_records.throughput(len(captures_ms), device_span_ms=span_ms, wall_span_ms=8_000.0)
+    assert rate == {"frames": 4, "device_fps": 2.0, "wall_fps": 0.5, "device_span_ms": 2000.0,
+                    "wall_span_ms": 8000.0}
+    assert rate["device_fps"] != round(3 / (span_ms / 1000.0), 4), "frames - 1 over the span"
+    assert rate["device_fps"] != round(4 / (4 * e2e_ms / 1000.0), 4), "the frames over their summed e2e"
+
+
+def test_throughput_of_an_unequal_span_and_of_nothing_flown():
+    rate = frame_records.throughput(3, device_span_ms=1234.5, wall_span_ms=9876.5)
+    assert rate["device_fps"] == round(3 / 1.2345, 4) and rate["wall_fps"] == round(3 / 9.8765, 4)
+    assert frame_records.throughput(0, device_span_ms=0.0, wall_span_ms=0.0) == {
+        "frames": 0, "device_fps": 0.0, "wall_fps": 0.0, "device_span_ms": 0.0, "wall_span_ms": 0.0}
+
+
+def test_the_summary_holds_the_throughput_it_is_given_and_none_otherwise():
+    rate = frame_records.throughput(1, device_span_ms=500.0, wall_span_ms=1000.0)
+    kwargs = dict(followers=1, leader_counters=leader_counters(requests=1, results=1), confusion=None,
+                  class_names=(), fused_hw=(800, 1200))
+    assert frame_records.summarise([record(0, [True])], throughput=rate, **kwargs)["throughput"] == rate
+    assert "throughput" not in frame_records.summarise([record(0, [True])], **kwargs)
+
+
 def test_merge_bytes_sums_the_tallies_of_several_nodes_and_ignores_unknown_types():
     reports = [
         {"sent": {"by_type": {"bnstats": tally(2, 10, 12), "other": tally(1, 1, 1)}}},

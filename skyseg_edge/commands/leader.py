@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
             node = LeaderNode(context.world, model, transport, context.clock, config=context.config,
                               frames=args.frames, deadline_ms=args.deadline_ms,
                               out_dir=out_dir, pictures=not args.no_pictures, show_progress=not args.quiet,
-                              recorder=recorder, live=live, bn_hub=bn_hub)
+                              recorder=recorder, live=live, bn_hub=bn_hub, pipeline=args.pipeline)
             try:
                 records = node.run(stop, args.wait_s)
                 follower_reports = node.follower_reports(stop)
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
                 "confusion": node.confusion.tolist(),
                 "config": {**vars(context.config), "device": context.emulation.device.name,
                            "link": context.emulation.link.name, "pace": str(context.emulation.pace),
-                           "secure": transport.secure},
+                           "secure": transport.secure, "pipeline": args.pipeline},
                 **transport.counters.snapshot(),
             }
         try:
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
             reported = [r["node"] for r in reports]
             summary = summarise(records, followers=args.followers, leader_counters=report, follower_counters=reports,
                                 confusion=node.confusion, class_names=context.world.class_names,
-                                fused_hw=context.world.setup.fused_hw,
+                                fused_hw=context.world.setup.fused_hw, throughput=node.throughput(),
                                 extra={"config": report["config"], "follower_reports": reported,
                                        "followers_unreported": [node_name("follower", i)
                                                                 for i in context.config.follower_ids

@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     leader_args = ["--wait-s", str(args.wait_s)] + (["--no-pictures"] if args.no_pictures else [])
     leader_args += ["--record", args.record] if args.record else []
     leader_args += ["--web", args.web] if args.web else []
+    leader_args += ["--pipeline"] if args.pipeline else []
     plan = SwarmPlan(followers=args.followers, frames=args.frames, out_dir=out_dir, shared_args=shared,
                      leader_args=leader_args, follower_args=[], cores=args.cores or None, threads=args.threads,
                      record=args.record,

@@ -29,6 +29,9 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--deadline-ms", type=positive_float, default=DEFAULT_DEADLINE_MS,
                        help="wall ms the leader waits for a frame's results before fusing what arrived "
                             "(default: %(default)s)")
+    group.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=False,
+                       help="the leader segments frame t+1 while it collects and fuses frame t "
+                            "(docs/runtime.md; --preset fast turns it on, --no-pipeline off)")
     group.add_argument("--peer-wait-ms", type=positive_float, default=DEFAULT_PEER_WAIT_MS,
                        help="wall ms a follower waits for its peers' BN statistics of its previous frame "
                             "before it starts the next; in the star BN topology also how long the leader "
@@ -45,7 +48,8 @@ def add_compute_arguments(parser: argparse.ArgumentParser) -> None:
 #: Options of one role only, by role: the other role's node accepts them (the launcher and a
 #: mission file give every node the same options) but does not list them in its --help.
 ROLE_OPTIONS = {
-    "leader": ("--leader-weights", "--selector", "--token-score", "--stage-weights", "--fusion", "--deadline-ms"),
+    "leader": ("--leader-weights", "--selector", "--token-score", "--stage-weights", "--fusion", "--deadline-ms",
+               "--pipeline"),
     "follower": ("--follower-weights", "--bn-aggregation"),
 }
 

@@ -23,6 +23,9 @@ end a `summary.json` built from the records and the byte counters of every node:
   never answered (their counters are missing from the figures);
 - `latency_ms`: per stage and `e2e`, `p50` / `p95` on the wall clock and `device_p50` /
   `device_p95` on the device clock;
+- `throughput`: `frames`, `device_span_ms` / `wall_span_ms` (from the first frame's capture to
+  the last frame's fusion, on each clock) and `device_fps` / `wall_fps` (frames over the span:
+  every frame is captured and fused inside it), for pipelined and unpipelined missions alike;
 - `overruns`: frames where the host took longer than the device would have, overruns per stage,
   and how far the wall clock fell behind the device clock (`overrun_statistics`);
 - `malformed` ({key kind: n}) and `rejected` ({key kind: {reason: n}}): every node's rejected
@@ -69,6 +72,20 @@ def stage_statistics(records: list[dict]) -> dict[str, dict[str, float]]:
         w, d = percentiles(wall[stage]), percentiles(device[stage])
         statistics[stage] = {"p50": w["p50"], "p95": w["p95"], "device_p50": d["p50"], "device_p95": d["p95"]}
     return statistics
+
+
+def throughput(frames: int, *, device_span_ms: float, wall_span_ms: float) -> dict[str, float | int]:
+    """A mission's frames per second on both clocks: {frames, device_fps, wall_fps,
+    device_span_ms, wall_span_ms}. Each span runs from the first frame's capture to the last
+    frame's fusion, so every one of the `frames` lies inside it: fps = frames / span (not
+    frames - 1, which counts the frame intervals of a steady stream; not the sum of the frames'
+    e2e times, which counts the overlap of pipelined frames twice). An empty span gives 0 fps."""
+
+    def fps(span_ms: float) -> float:
+        return round(frames / (span_ms / 1000.0), 4) if frames and span_ms > 0 else 0.0
+
+    return {"frames": frames, "device_fps": fps(device_span_ms), "wall_fps": fps(wall_span_ms),
+            "device_span_ms": round(device_span_ms, 3), "wall_span_ms": round(wall_span_ms, 3)}
 
 
 def overrun_statistics(records: list[dict]) -> dict:
@@ -193,8 +210,10 @@ def counter_delta(now: Mapping, before: Mapping | None) -> dict[str, dict[str, d
 
 def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
               follower_counters: Iterable[Mapping] = (), confusion: np.ndarray | None,
-              class_names: tuple[str, ...], fused_hw: tuple[int, int], extra: Mapping | None = None) -> dict:
-    """The mission's summary.json (module docstring)."""
+              class_names: tuple[str, ...], fused_hw: tuple[int, int], throughput: Mapping | None = None,
+              extra: Mapping | None = None) -> dict:
+    """The mission's summary.json (module docstring); `throughput` is the leader's
+    (`throughput()`), left out if None."""
     follower_counters = list(follower_counters)
     sent = {
         "patch_request": merge_bytes([leader_counters], "sent")["patch_request"],
@@ -217,6 +236,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
             "bnaggregate": sent["bnaggregate"]["data_bytes"] // participations if participations else 0,
         },
         "latency_ms": stage_statistics(records),
+        **({"throughput": dict(throughput)} if throughput is not None else {}),
         "overruns": overrun_statistics(records),
         "fused_shape": list(fused_hw),
         "late_results": sum(r["late_results"] for r in records),

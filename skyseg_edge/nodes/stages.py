@@ -24,9 +24,16 @@ RESULT_TRANSIT = "result_transit"
 RESULT_WAIT = "result_wait"
 FUSION = "fusion"
 E2E = "e2e"
+#: Under --pipeline only: how long the frame, segmented, waited for the leader to finish the
+#: previous frame (collect and fuse it) before its cells were selected.
+PREVIOUS_FRAME = "previous_frame"
 
-#: The leader's own stages, in frame order (the e2e time is theirs plus the leader's bookkeeping).
+#: The leader's own stages, in frame order (the e2e time is theirs plus the leader's bookkeeping,
+#: plus `PREVIOUS_FRAME` under --pipeline).
 LEADER_STAGES = (LEADER_CAPTURE, LEADER_INFERENCE, UPSAMPLE, SELECTION, REQUEST_SEND, RESULT_WAIT, FUSION)
+#: The leader's stages of step 1 (capture and forward pass), which --pipeline overlaps with the
+#: previous frame's finish.
+CAPTURE_STAGES = (LEADER_CAPTURE, LEADER_INFERENCE, UPSAMPLE)
 #: Stages a follower reports in its result's timings, in order.
 FOLLOWER_STAGES = (REQUEST_TRANSIT, FOLLOWER_CAPTURE, FOLLOWER_INFERENCE, FOLLOWER_POSTPROCESS)
 #: A follower's whole path through the frame as the leader records it: its stages, then the

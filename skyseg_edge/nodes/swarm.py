@@ -313,12 +313,24 @@ def _security_line(summary: dict) -> str:
     return line
 
 
+def _throughput_line(summary: dict) -> list[str]:
+    """Frames per second on both clocks over the mission's span (`records.throughput`), and
+    whether the leader segmented the next frame while it finished this one (--pipeline); none for a summary without them."""
+    if "throughput" not in summary:
+        return []
+    rate = summary["throughput"]
+    mode = "pipelined (--pipeline)" if summary.get("config", {}).get("pipeline") else "unpipelined"
+    return [f"throughput {mode}: device {rate['device_fps']:.2f} fps ({rate['device_span_ms']:,.0f} ms)  "
+            f"wall {rate['wall_fps']:.2f} fps ({rate['wall_span_ms']:,.0f} ms), first capture to last fusion"]
+
+
 def format_summary(summary: dict) -> str:
     """The summary as a Markdown table for the terminal."""
     lines = [
         f"frames {summary['frames']}  complete {summary['frames_complete']}  degraded {summary['frames_degraded']}  "
         f"followers {summary['followers']}  fused {summary['fused_shape'][1]}x{summary['fused_shape'][0]}"
         + (f"  mIoU {summary['miou']:.2f}%" if "miou" in summary else ""),
+        *_throughput_line(summary),
         _security_line(summary),
         "",
         "| message | messages | data bytes | payload bytes |",
