@@ -89,6 +89,25 @@ def test_pipelined_frames_per_second_are_higher_on_the_device_clock(missions):
     assert "throughput unpipelined: device" in stdout_off
 
 
+def test_on_a_link_bound_swarm_the_next_capture_waits_so_a_pipelined_frame_is_no_older(tmp_path, weights):
+    """Over the shared 24 Mbit/s channel two paper results take longer than the leader's forward
+    pass: the next frame is captured as late as lets its forward pass end at this frame's fusion
+    (`LeaderNode.next_capture_device_ms`), so it does not wait, segmented, for the link (which
+    would add the link's surplus over the forward pass, about 600 ms, to every frame's e2e)."""
+    flown = {mode: fly(tmp_path / mode, weights, "--link", "wifi-a2a", *extra)
+             for mode, extra in (("off", ()), ("on", ("--pipeline",)))}
+    (summary_off, off, _), (summary_on, on, _) = flown["off"], flown["on"]
+    assert [r["fused_sha256"] for r in on] == [r["fused_sha256"] for r in off]
+    e2e_ms = {mode: sorted(r["stages"]["e2e"]["device_ms"] for r in records)[FRAMES // 2]
+              for mode, records in (("off", off), ("on", on))}
+    assert e2e_ms["on"] < 1.1 * e2e_ms["off"], e2e_ms
+    # From the third frame on (the first finished frame sets the timing) no frame waits for the
+    # previous one beyond a few ms, and the link, not the forward pass, sets the pace.
+    assert all(r["stages"][stages.PREVIOUS_FRAME]["device_ms"] < 50 for r in on[2:]), [
+        r["stages"][stages.PREVIOUS_FRAME] for r in on]
+    assert summary_on["throughput"]["device_fps"] > 1.15 * summary_off["throughput"]["device_fps"]
+
+
 def test_a_follower_killed_mid_mission_leaves_the_pipelined_leader_fusing_every_frame(tmp_path, weights):
     leader, follower = weights
     frames = 5

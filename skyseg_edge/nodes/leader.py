@@ -11,7 +11,8 @@ Per frame t (DESIGN section 1):
 Step 1 is `capture_frame`, step 2 `send_frame`, steps 3-4 `finish_frame`. Unpipelined, frame
 t+1 is captured once frame t is finished. With `--pipeline` frame t+1's capture and forward pass
 run on a thread of their own, the device's accelerator, while the leader collects and fuses
-frame t; frame t+1's cells are selected and sent once frame t is fused. A frame's wait, its
+frame t, timed to end when frame t is expected to be fused (`next_capture_device_ms`); frame
+t+1's cells are selected and sent once frame t is fused. A frame's wait, its
 deadline and the results it accepts are the same either way.
 
 Every captured frame gets a fused output. Results of an older frame are counted late and
@@ -108,6 +109,8 @@ class FlyingFrame:
     followers_flying: list[int]
     #: Late results (of earlier frames) taken before its selection.
     late: int
+    #: The device time its requests were out, where its finish (collection and fusion) begins.
+    sent_device_ms: float
     deadline_device_ms: float
     deadline_wall_s: float
 
@@ -165,6 +168,10 @@ class LeaderNode:
         #: (perf_counter s, device ms) at the first frame's capture and at the last fusion.
         self._first_capture: tuple[float, float] | None = None
         self._last_fusion: tuple[float, float] | None = None
+        #: Device ms of the last capture and forward pass, and of the last frame's finish (from its
+        #: requests out to its fusion; None after a frame that waited to its deadline).
+        self._forward_device_ms: float | None = None
+        self._finish_device_ms: float | None = None
 
     # -- intake --------------------------------------------------------------------------
 
@@ -289,10 +296,13 @@ class LeaderNode:
         """Step 1 of frame `frame_id`, begun at device time `started_device_ms`: the capture and
         the forward pass, with their stage times. It does not touch the leader's clock, inbox or
         transport, so that under --pipeline it runs on its own thread while the leader finishes
-        the previous frame; under --pace realtime that thread then sleeps out the device time
-        the host did not take."""
+        the previous frame; under --pace realtime that thread first sleeps until the device
+        clock reaches `started_device_ms` (`next_capture_device_ms`), and after the pass sleeps
+        out the device time the host did not take."""
         index = self.config.first_scene + frame_id
         setup = self.world.setup
+        if self.pipeline and self.clock.pace is Pace.REALTIME:
+            time.sleep(max(0.0, started_device_ms - self.clock.now_ms()) / 1000.0)
         started_wall = time.perf_counter()
         if self._first_capture is None:
             self._first_capture = (started_wall, started_device_ms)
@@ -320,6 +330,7 @@ class LeaderNode:
         the leader finished the previous frame: the clock waits for the pass to be done, and how
         long the done pass waited for that finish is the frame's `previous_frame` stage."""
         times = captured.times
+        self._forward_device_ms = captured.done_device_ms - captured.started_device_ms
         if not self.pipeline:
             # The upsampling is inside the forward pass on the device: paced before it, so that
             # under --pace realtime the pass's device time covers both.
@@ -329,6 +340,18 @@ class LeaderNode:
         self.clock.receive(captured.done_device_ms)
         times.add(stages.PREVIOUS_FRAME, StageTime(max(0.0, time.perf_counter() - captured.done_wall_s) * 1000.0,
                                                    self.clock.now_ms() - captured.done_device_ms))
+
+    def next_capture_device_ms(self) -> float:
+        """Under --pipeline, the device time at which the next frame's capture begins, the
+        current frame's requests just out: as late as lets its forward pass end when the current
+        frame is expected to be fused (its finish taking as long as the last frame's), so that
+        the captured frame waits for nothing and its e2e stays that of an unpipelined frame. Now
+        where the forward pass is the longer (the leader sets the pace), and before a frame has
+        been finished in time."""
+        now_ms = self.clock.now_ms()
+        if self._finish_device_ms is None or self._forward_device_ms is None:
+            return now_ms
+        return now_ms + max(0.0, self._finish_device_ms - self._forward_device_ms)
 
     def send_frame(self, captured: Captured) -> FlyingFrame:
         """Step 2 of a captured frame: the cells selected (k = the followers flying now) and the
@@ -360,8 +383,8 @@ class LeaderNode:
                 self.transport.send_patch_request(request, sent_device_ms=self.clock.now_ms())
         self._newest_sent = frame_id
         return FlyingFrame(captured=captured, output=output, assignment=assignment, followers_alive=alive,
-                           followers_flying=live, late=late, deadline_device_ms=deadline_device_ms,
-                           deadline_wall_s=time.monotonic() + self.deadline_s)
+                           followers_flying=live, late=late, sent_device_ms=self.clock.now_ms(),
+                           deadline_device_ms=deadline_device_ms, deadline_wall_s=time.monotonic() + self.deadline_s)
 
     def finish_frame(self, flying: FlyingFrame, stop: threading.Event) -> dict:
         """Steps 3-4 of a frame in flight: its results collected and fused, its record (the
@@ -398,6 +421,8 @@ class LeaderNode:
             fused = fuse_frame(output, assignment, refinements, captured.fused_boxes, setup.grid,
                                self.config.fusion)
         self._last_fusion = (time.perf_counter(), self.clock.now_ms())
+        # A frame that waited to its deadline says nothing about how long the next one will take.
+        self._finish_device_ms = None if collected.past_deadline else self._last_fusion[1] - flying.sent_device_ms
         times.add(stages.E2E, StageTime((self._last_fusion[0] - captured.started_wall_s) * 1000.0,
                                         self._last_fusion[1] - captured.started_device_ms))
 
@@ -475,7 +500,7 @@ class LeaderNode:
         Unpipelined, frame t is captured, sent and finished before frame t+1 is captured. With
         `pipeline`, frame t+1's capture and forward pass run on a thread of their own (the
         device's accelerator) while the leader finishes frame t: its results collected and
-        fused; then frame t+1 is sent. One frame's requests are out at a time either way.
+        fused; then frame t+1 is sent. Frame t+1's capture begins at `next_capture_device_ms`. One frame's requests are out at a time either way.
         """
         self.transport.subscribe_results(self.inbox)
         self.transport.subscribe_liveliness(self.inbox)
@@ -502,7 +527,7 @@ class LeaderNode:
                     if accelerator is None:
                         captured = self.capture_frame(frame_id, self.clock.now_ms())
                     else:  # frame t+1 segmented while frame t is finished
-                        ahead = accelerator.submit(self.capture_frame, frame_id, self.clock.now_ms())
+                        ahead = accelerator.submit(self.capture_frame, frame_id, self.next_capture_device_ms())
                         if flying is not None:
                             finish(flying)
                         captured = ahead.result()
