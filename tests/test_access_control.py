@@ -30,26 +30,27 @@ def test_follower_n_may_put_only_its_result_and_its_bn_statistics_and_declare_on
     assert allowed(section, "follower-2", "ingress", "put") == ["skyseg/bnstats/*/2", "skyseg/result/2"]
     assert allowed(section, "follower-2", "ingress", "liveliness_token") == ["skyseg/alive/follower/2"]
     assert allowed(section, "follower-2", "ingress", "declare_subscriber") == [
-        "skyseg/bnaggregate/2", "skyseg/bnstats/2/*", "skyseg/patch/2"]
+        "skyseg/bnaggregate/2", "skyseg/bncall/2", "skyseg/bnstats/2/*", "skyseg/patch/2"]
     assert allowed(section, "follower-2", "egress", "put") == [
-        "skyseg/bnaggregate/2", "skyseg/bnstats/2/*", "skyseg/patch/2"]
+        "skyseg/bnaggregate/2", "skyseg/bncall/2", "skyseg/bnstats/2/*", "skyseg/patch/2"]
     assert allowed(section, "follower-2", "ingress", "delete") == []
 
 
 def test_only_the_leader_puts_patch_requests_and_it_alone_reads_results():
     section = access_control("skyseg", 3)
-    assert allowed(section, "leader", "ingress", "put") == ["skyseg/bnaggregate/*", "skyseg/patch/*"]
+    assert allowed(section, "leader", "ingress", "put") == ["skyseg/bnaggregate/*", "skyseg/bncall/*", "skyseg/patch/*"]
     assert allowed(section, "leader", "egress", "put") == ["skyseg/bnstats/0/*", "skyseg/result/*"]
     for i in (1, 2, 3):
         assert not any("patch" in key for key in allowed(section, f"follower-{i}", "ingress", "put"))
 
 
-def test_in_the_star_only_the_leader_puts_aggregates_and_each_follower_hears_its_own():
+def test_in_the_star_only_the_leader_puts_aggregates_and_calls_and_each_follower_hears_its_own():
     section = access_control("skyseg", 3)
-    for i in (1, 2, 3):
-        assert not any("bnaggregate" in key for key in allowed(section, f"follower-{i}", "ingress", "put"))
-        assert "skyseg/bnaggregate/*" not in allowed(section, f"follower-{i}", "ingress", "declare_subscriber")
-    assert not any("bnaggregate" in key for key in allowed(section, "replayer", "ingress", "put"))
+    for kind in ("bnaggregate", "bncall"):
+        for i in (1, 2, 3):
+            assert not any(kind in key for key in allowed(section, f"follower-{i}", "ingress", "put"))
+            assert f"skyseg/{kind}/*" not in allowed(section, f"follower-{i}", "ingress", "declare_subscriber")
+        assert not any(kind in key for key in allowed(section, "replayer", "ingress", "put"))
 
 
 def test_the_section_denies_by_default_and_names_each_member_by_its_certificate():
@@ -62,7 +63,7 @@ def test_the_section_denies_by_default_and_names_each_member_by_its_certificate(
 def test_a_router_may_relay_what_any_row_grants_and_nothing_else():
     section = access_control("skyseg", 2)
     assert allowed(section, "router", "ingress", "put") == sorted(
-        ["skyseg/patch/*", "skyseg/bnaggregate/*", "skyseg/result/1", "skyseg/bnstats/*/1", "skyseg/result/2",
+        ["skyseg/patch/*", "skyseg/bnaggregate/*", "skyseg/bncall/*", "skyseg/result/1", "skyseg/bnstats/*/1", "skyseg/result/2",
          "skyseg/bnstats/*/2", "skyseg/result/*", "skyseg/bnstats/*/*"])  # the last two: the replayer's
     assert allowed(section, "router", "ingress", "delete") == []
 

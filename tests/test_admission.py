@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from skyseg_edge.config import MissionConfig
-from skyseg_edge.nodes.admission import check_bnaggregate, check_bnstats, check_report, check_request, check_result, payload_limits
-from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult, encode
+from skyseg_edge.nodes.admission import check_bnaggregate, check_bncall, check_bnstats, check_report, check_request, check_result, payload_limits
+from skyseg_edge.protocol import BnAggregate, BnCall, BnStats, DecodeError, PatchRequest, RefinementResult, encode
 from skyseg_edge.transport.counters import ByteCounters
 from skyseg_edge.transport import Inbox, LivelinessEvent, Received, keys
 from skyseg_edge.world import mission_world
@@ -100,6 +100,15 @@ def test_a_bn_aggregate_names_members_that_flew_its_frame():
         with pytest.raises(DecodeError) as refused:
             check_bnaggregate(aggregate(*contributors), config, participants=participants)
         assert refused.value.reason == reason
+
+
+def test_a_call_for_bn_statistics_is_for_the_frame_whose_statistics_the_follower_holds():
+    call = BnCall(frame_id=4, follower_id=1)
+    check_bncall(call, held_frame=4)
+    for held_frame in (None, 3, 5):  # nothing held (sent already, or never computed), or another frame's
+        with pytest.raises(DecodeError) as refused:
+            check_bncall(call, held_frame=held_frame)
+        assert refused.value.reason == "frame_id"
 
 
 def test_a_followers_real_report_passes_and_a_report_the_summary_would_trip_on_is_refused():

@@ -12,7 +12,7 @@ import pytest
 
 from skyseg_edge import protocol
 from skyseg_edge.nodes import stages
-from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult, decode, encode
+from skyseg_edge.protocol import BnAggregate, BnCall, BnStats, DecodeError, PatchRequest, RefinementResult, decode, encode
 
 MAX_INT = 2**63 - 1
 GPS = ((45.1, 7.60), (45.1, 7.61), (45.09, 7.61), (45.09, 7.60))
@@ -336,7 +336,7 @@ def test_the_wire_constants():
                                             "sent_wall_ns", "sent_device_ms", "body", "arrays"}
     assert protocol.codec.ARRAY_FIELDS == {"dtype", "shape", "offset", "nbytes"}
     assert protocol.MESSAGE_TYPES == {"patch_request": PatchRequest, "result": RefinementResult, "bnstats": BnStats,
-                                      "bnaggregate": BnAggregate}
+                                      "bnaggregate": BnAggregate, "bncall": BnCall}
     payload = encode(request(), swarm="skyseg", sender="leader")
     assert payload[:17] == b"\x89\xaeschema_version\x01"
     assert payload[17:40] == b"\xa8msg_type\xadpatch_request"

@@ -9,7 +9,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult, decode, encode, fields
+from skyseg_edge.protocol import BnAggregate, BnCall, BnStats, DecodeError, PatchRequest, RefinementResult, decode, encode, fields
 
 GPS = ((45.1, 7.60), (45.1, 7.61), (45.09, 7.61), (45.09, 7.60))
 
@@ -361,4 +361,4 @@ def test_results_and_bnstats_are_frozen_and_compared_by_identity():
         assert first == first and first != second
         with pytest.raises(dataclasses.FrozenInstanceError):
             first.frame_id = 1
-    assert protocol.Message == PatchRequest | RefinementResult | BnStats | BnAggregate
+    assert protocol.Message == PatchRequest | RefinementResult | BnStats | BnAggregate | BnCall

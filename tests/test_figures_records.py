@@ -206,7 +206,7 @@ def test_merge_bytes_sums_the_tallies_of_several_nodes_and_ignores_unknown_types
     ]
     merged = frame_records.merge_bytes(reports, "sent")
     assert merged == {"patch_request": tally(0, 0, 0), "result": tally(1, 6, 7), "bnstats": tally(5, 30, 37),
-                      "bnaggregate": tally(0, 0, 0)}
+                      "bnaggregate": tally(0, 0, 0), "bncall": tally(0, 0, 0)}
     assert frame_records.merge_bytes(reports, "received")["bnstats"] == tally(0, 0, 0)
 
 

@@ -14,6 +14,7 @@ from skyseg_edge.protocol import (
     PAPER_RESULT_BYTES,
     SCHEMA_VERSION,
     BnAggregate,
+    BnCall,
     BnStats,
     DecodeError,
     PatchRequest,
@@ -373,3 +374,16 @@ def test_bnaggregate_refuses_contributors_that_cannot_be(contributors, complaint
 def test_bnaggregate_of_another_layout_is_refused():
     with pytest.raises(DecodeError, match="fingerprint"):
         decode(encode(make_bnaggregate(), swarm="skyseg", sender="leader"), bn_fingerprint="other-layout")
+
+
+def test_bncall_round_trips_with_no_data_and_refuses_the_leader_as_addressee():
+    payload = encode(BnCall(frame_id=12, follower_id=2), swarm="skyseg", sender="leader", sent_device_ms=4231.7)
+    envelope = decode(payload, expected_type=BnCall)
+    assert envelope.message == BnCall(frame_id=12, follower_id=2) and envelope.sent_device_ms == 4231.7
+    assert envelope.data_bytes == 0 and len(payload) == 144  # docs/wire-format.md
+    with pytest.raises(ValueError, match="must be in"):
+        BnCall(frame_id=12, follower_id=0)
+    assert "must be in" in rejected(with_header(payload, _set("body.follower_id", 0)))
+    assert "unknown fields ['extra']" in rejected(with_header(payload, _set("body.extra", 1)))
+    with pytest.raises(DecodeError, match="expected a bncall"):
+        decode(encode(make_request(), swarm="skyseg", sender="leader"), expected_type=BnCall)

@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from skyseg_edge.config import MissionConfig
+from skyseg_edge.emulation import parse_link_profile
 from reference_swarm import InProcessSwarm
 from skyseg_edge.models import load_checkpoint
 from skyseg_edge.pipeline import FollowerModel, LeaderModel, fuse_frame
@@ -138,6 +139,7 @@ def test_a_star_mission_sends_one_bn_payload_each_way_and_fuses_the_in_process_s
     assert summary["frames_complete"] == TEST_FRAMES and summary["rejected"] == {}
     assert summary["bytes_per_follower_per_frame"] == {"result": 1_440_000, "bnstats": 71_488, "bnaggregate": 71_488}
     assert summary["bytes"]["bnstats"]["messages"] == summary["bytes"]["bnaggregate"]["messages"] == 3 * TEST_FRAMES
+    assert summary["bytes"]["bncall"]["messages"] == 3 * TEST_FRAMES  # the leader calls for each
     assert "BN stats 71,488 B, BN aggregate 71,488 B" in completed.stdout
     torch.set_num_threads(1)
     config = MissionConfig(corruption="fog", severity=3, bn_topology="star")
@@ -148,6 +150,32 @@ def test_a_star_mission_sends_one_bn_payload_each_way_and_fuses_the_in_process_s
         frame = swarm.run_frame(record["frame"])
         digest = hashlib.sha256(np.ascontiguousarray(frame.fused.labels).tobytes()).hexdigest()
         assert record["fused_sha256"] == digest, f"frame {record['frame']} differs"
+
+
+def test_in_the_star_the_statistics_wait_for_the_leaders_call_so_no_result_queues_behind_them(weights, tmp_path):
+    """Over one shared radio (`rate=24mbit`: every node one half-duplex radio, the leader's takes
+    one message at a time) the leader calls for a frame's BN statistics once its results are in
+    (`protocol.BnCall`), so the last result of a frame is delivered after the frame's results'
+    airtime alone, never after a follower's 71,488 B of statistics as well (24 ms at 24 Mbit/s)."""
+    leader_weights, follower_weights = weights
+    frames, link_latency_ms = 3, 2.0
+    completed = subprocess.run(
+        skyseg("swarm", "--followers", "2", "--frames", str(frames), "--out", str(tmp_path), "--quiet",
+               "--no-pictures", "--leader-weights", str(leader_weights), "--follower-weights", str(follower_weights),
+               "--bn-topology", "star", "--link", f"rate=24mbit,latency={link_latency_ms:g}ms"),
+        capture_output=True, text=True, timeout=240,
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["frames_complete"] == frames and summary["rejected"] == {}
+    assert summary["bytes"]["bncall"]["messages"] == summary["bytes"]["bnstats"]["messages"] == 2 * frames
+    assert all(json.loads((tmp_path / f"follower-{i}.json").read_text())["bn_uncalled"] == 0 for i in (1, 2))
+    result = summary["bytes"]["result"]
+    airtime_ms = parse_link_profile("rate=24mbit").serialisation_ms(result["payload_bytes"] / result["messages"])
+    for record in frames_written(tmp_path):
+        transits = [record["stages"][f"result_transit/follower-{i}"]["device_ms"] for i in (1, 2)]
+        # The first result on the air takes one airtime, the second waits for it: two in all.
+        assert max(transits) <= 2 * airtime_ms + link_latency_ms + 1.0, (record["frame"], transits, airtime_ms)
 
 
 def test_a_compact_wire_mission_sends_at_most_100_kb_per_result_and_fuses_the_papers_labels(weights, tmp_path):

@@ -16,6 +16,8 @@ acts on a field these checks have not seen.
   `nodes/bn_hub.py`): from a participant of a frame whose statistics the leader still gathers.
 - A BN aggregate (follower, the star topology): its contributors are members of the swarm, and
   other participants of that frame when the follower flew it.
+- A call for BN statistics (follower, the star topology): of the frame whose statistics the
+  follower holds, not yet sent.
 - A follower's report (leader, at the end of the mission): in that follower's name, with counters
   of the shape the summary adds up (tallies of non-negative integers, per type, link and frame).
 
@@ -28,7 +30,7 @@ from __future__ import annotations
 
 from skyseg_edge.config import MissionConfig
 from skyseg_edge.data import Box
-from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult
+from skyseg_edge.protocol import BnAggregate, BnCall, BnStats, DecodeError, PatchRequest, RefinementResult
 from skyseg_edge.protocol.codec import MAX_HEADER_BYTES
 from skyseg_edge.protocol.compact import COMPACT_WIRE, PAPER_WIRE, max_frame_bytes
 from skyseg_edge.protocol.messages import BN_BYTES_PER_CHANNEL, RESULT_BYTES_PER_PIXEL
@@ -115,6 +117,15 @@ def check_bnaggregate(aggregate: BnAggregate, config: MissionConfig, *, particip
         if strangers:
             raise DecodeError(f"contributors {strangers} did not fly frame {aggregate.frame_id} "
                               f"(participants {list(participants)})", reason="contributors")
+
+
+def check_bncall(call: BnCall, *, held_frame: int | None) -> None:
+    """The leader's call for BN statistics, for the follower it is addressed to: `held_frame` is
+    the frame whose statistics that follower holds for the call (None: it holds none)."""
+    if held_frame is None or call.frame_id != held_frame:
+        held = "none" if held_frame is None else f"those of frame {held_frame}"
+        raise DecodeError(f"a call for the BN statistics of frame {call.frame_id}; this follower holds {held}",
+                          reason="frame_id")
 
 
 _TALLY_FIELDS = ("messages", "data_bytes", "payload_bytes")

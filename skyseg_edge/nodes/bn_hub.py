@@ -1,14 +1,18 @@
 """The leader's end of the star BN topology (`--bn-topology star`, `adapt/star.py`).
 
 Each participant of frame t sends its BN statistics of frame t once, to the leader
-(`<swarm>/bnstats/0/<id>`). The hub, a thread of the leader, checks each against the mission (a
-participant of a frame whose statistics it still gathers: `frame_id`, `sender_id`), screens it
-with the BN gate (`adapt/gate.py`, `--bn-gate`: refused statistics are counted under
+(`<swarm>/bnstats/0/<id>`), when the leader calls for them (`call`, `<swarm>/bncall/<id>`,
+`protocol.BnCall`): the leader calls once the frame's results are in or its deadline passed, so
+that on the leader's radio no participant's statistics queue before another's result of the
+same frame (results first; over one shared 24 Mbit/s channel three 71,488 B uploads are 72 ms).
+The hub, a thread of the leader, checks each against the mission (a participant of a frame
+whose statistics it still gathers: `frame_id`, `sender_id`), screens it with the BN gate
+(`adapt/gate.py`, `--bn-gate`: refused statistics are counted under
 `rejected.bnstats.<reason>` and left out of every aggregate), and once every participant still
-alive has been heard, or `wait_s` after the frame's requests went out, sends each participant
-the mean of the other participants' admitted statistics (`<swarm>/bnaggregate/<id>`,
-`protocol.BnAggregate`). A participant whose peers were all refused or silent gets nothing and
-adapts alone after its peer wait.
+alive has been heard, or `wait_s` after the call, sends each participant the mean of the other
+participants' admitted statistics (`<swarm>/bnaggregate/<id>`, `protocol.BnAggregate`). A
+participant whose peers were all refused or silent gets nothing and adapts alone after its peer
+wait.
 
 On the device clock an aggregate leaves when the last statistics it waited for reached the
 leader (the mean itself is a few thousand additions).
@@ -29,7 +33,7 @@ from skyseg_edge.config import STAR, MissionConfig
 from skyseg_edge.nodes.admission import check_bnstats
 from skyseg_edge.nodes.runtime import load_weights
 from skyseg_edge.pipeline import FollowerModel
-from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError
+from skyseg_edge.protocol import BnAggregate, BnCall, BnStats, DecodeError
 from skyseg_edge.transport import Inbox, Transport
 from skyseg_edge.transport.keys import LEADER_ID
 
@@ -46,7 +50,8 @@ class _Gathering:
     """One frame's statistics as they come in."""
 
     participants: tuple[int, ...]
-    started_s: float
+    #: `time.monotonic()` of the call for its statistics (None until the leader calls).
+    called_s: float | None = None
     admitted: dict[int, BnStatistics] = field(default_factory=dict)
     refused: set[int] = field(default_factory=set)
     #: The latest device-clock delivery of a statistic heard for this frame.
@@ -58,8 +63,8 @@ class _Gathering:
 
 class BnHub:
     """Gathers the participants' statistics per frame and returns each participant the mean of
-    the others' (module docstring). `expect` a frame before its requests go out; `start` before
-    the first frame, `close` after the last."""
+    the others' (module docstring). `expect` a frame before its requests go out, `call` it once
+    its results are in; `start` before the first frame, `close` after the last."""
 
     def __init__(self, transport: Transport, config: MissionConfig, *, bn_fingerprint: str, bn_channels: int,
                  gate: BnGate | None, wait_s: float):
@@ -98,9 +103,23 @@ class BnHub:
         if len(participants) < 2:
             return
         with self._lock:
-            self._open[frame_id] = _Gathering(tuple(sorted(participants)), time.monotonic())
+            self._open[frame_id] = _Gathering(tuple(sorted(participants)))
             for old in sorted(self._open)[:-MAX_OPEN_FRAMES]:
                 self._send(old, self._open.pop(old))
+
+    def call(self, frame_id: int, *, sent_device_ms: float) -> None:
+        """Call frame `frame_id`'s participants for their statistics, at device time
+        `sent_device_ms` (its results are in, or its deadline passed); nothing for a frame not
+        expected (a lone participant's)."""
+        with self._lock:
+            gathering = self._open.get(frame_id)
+            if gathering is None or gathering.called_s is not None:
+                return
+            gathering.called_s = time.monotonic()
+            participants = gathering.participants
+        for follower_id in participants:
+            self.transport.send_bncall(BnCall(frame_id=frame_id, follower_id=follower_id),
+                                       sent_device_ms=sent_device_ms)
 
     def close(self) -> None:
         """Send what the open frames have, and stop the thread."""
@@ -157,7 +176,8 @@ class BnHub:
         with self._lock:
             for frame_id, gathering in sorted(self._open.items()):
                 waiting = [p for p in gathering.participants if not gathering.heard(p) and p in alive]
-                if not waiting or now - gathering.started_s >= self.wait_s:
+                waited_out = gathering.called_s is not None and now - gathering.called_s >= self.wait_s
+                if not waiting or waited_out:
                     if waiting:
                         log.warning("frame %d: no BN statistics from followers %s within %.1f s; aggregating "
                                     "without them", frame_id, waiting, self.wait_s)

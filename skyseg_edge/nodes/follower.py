@@ -9,8 +9,11 @@ Per patch request (frame t):
    BN topology (`--bn-topology star`, `adapt/star.py`) it waits for the leader's mean of them;
 3. it turns the GPS corners back into a box, captures it, segments it with the peers'
    statistics of earlier frames, sends the refinement to the leader, then its own statistics to
-   each other participant of frame t, or once to the leader in the star (results first: the
-   result path never waits for peers).
+   each other participant of frame t (results first: the result path never waits for peers);
+   in the star it holds them until the leader calls for them (`protocol.BnCall`, once the
+   frame's results are in, so that they never share the leader's radio with a result of the
+   frame), and sends them once to the leader. Statistics still held when the next request
+   comes (the call lost, or never sent) go then.
 
 Every message is checked against the mission before it is used (`nodes/admission.py`);
 malformed ones are counted with their reason and dropped. No message moves a barrier that later
@@ -41,9 +44,9 @@ from skyseg_edge.config import STAR, MissionConfig
 from skyseg_edge.data import Box
 from skyseg_edge.emulation import DeviceClock, FrameTimes, StageTime
 from skyseg_edge.nodes import stages
-from skyseg_edge.nodes.admission import check_bnaggregate, check_bnstats, check_request
+from skyseg_edge.nodes.admission import check_bnaggregate, check_bncall, check_bnstats, check_request
 from skyseg_edge.pipeline import FollowerModel, follower_step
-from skyseg_edge.protocol import BnAggregate, BnStats, DecodeError, PatchRequest, RefinementResult
+from skyseg_edge.protocol import BnAggregate, BnCall, BnStats, DecodeError, PatchRequest, RefinementResult
 from skyseg_edge.transport import FOLLOWER, LEADER, LEADER_ID, Delivery, Inbox, LivelinessEvent, Transport
 from skyseg_edge.transport.keys import node_name
 from skyseg_edge.world import World
@@ -107,13 +110,19 @@ class FollowerNode:
         #: The star BN topology: the leader gates and aggregates; frames of the aggregates received.
         self.star = config.bn_topology == STAR
         self.bn_aggregated: set[int] = set()
+        #: The star: this follower's statistics of its last frame, held for the leader's call.
+        self.held: BnStats | None = None
+        #: Held statistics sent when the next request came, uncalled.
+        self.bn_uncalled = 0
 
     # -- message intake ------------------------------------------------------------------
 
-    def _admit(self, message: PatchRequest | BnStats | BnAggregate) -> None:
+    def _admit(self, message: PatchRequest | BnStats | BnAggregate | BnCall) -> None:
         """The mission's checks of a decoded message (DecodeError if it fails them)."""
         if isinstance(message, PatchRequest):
             check_request(message, self.world, self.config)
+        elif isinstance(message, BnCall):
+            check_bncall(message, held_frame=self.held and self.held.frame_id)
         elif isinstance(message, BnAggregate):
             flown = self.previous if self.previous is not None and self.previous.frame_id == message.frame_id else None
             check_bnaggregate(message, self.config, participants=flown and flown.participants)
@@ -140,6 +149,7 @@ class FollowerNode:
             self.bn_delivery_ms.clear()
             self.bn_refused.clear()
             self.bn_aggregated.clear()
+            self.held = None
             if self.gate:
                 self.gate.clear()
             self.previous = None
@@ -166,6 +176,9 @@ class FollowerNode:
             self.bn_aggregated.add(message.frame_id)
             while len(self.bn_aggregated) > _BN_DELIVERIES_KEPT:
                 self.bn_aggregated.remove(min(self.bn_aggregated))
+        elif isinstance(message, BnCall):
+            self.clock.receive(delivery.delivery_device_ms)
+            self._send_held()
         elif isinstance(message, PatchRequest):
             if len(self.pending) == MAX_PENDING_REQUESTS:
                 dropped, _ = self.pending.popleft()
@@ -173,6 +186,12 @@ class FollowerNode:
                 log.warning("dropped the waiting request of frame %d: %d newer ones wait",
                             dropped.frame_id, MAX_PENDING_REQUESTS)
             self.pending.append((message, delivery))
+
+    def _send_held(self) -> None:
+        """The held statistics (the star) to the leader, now on the device clock."""
+        if self.held is not None:
+            self.transport.send_bnstats(LEADER_ID, self.held, sent_device_ms=self.clock.now_ms())
+            self.held = None
 
     def _delivered(self, peer: int, frame_id: int, delivery: Delivery) -> None:
         """When (device clock) this follower had `peer`'s statistics of `frame_id` in hand."""
@@ -275,15 +294,19 @@ class FollowerNode:
         peers = [peer for peer in request.participants if peer != self.id]
         if output.statistics is not None and peers:
             stats = output.statistics.to_message(request.frame_id, self.id)
-            for to_id in [LEADER_ID] if self.star else peers:
-                self.transport.send_bnstats(to_id, stats, sent_device_ms=self.clock.now_ms())
+            if self.star:  # sent when the leader calls
+                self.held = stats
+            else:
+                for to_id in peers:
+                    self.transport.send_bnstats(to_id, stats, sent_device_ms=self.clock.now_ms())
         self.previous = request
         self.frames_done += 1
 
     def run(self, stop: threading.Event) -> None:
         self.transport.subscribe_patch_requests(self.inbox)
-        if self.star:  # peers' statistics come through the leader only
+        if self.star:  # peers' statistics come through the leader only, and go when it calls
             self.transport.subscribe_bnaggregates(self.inbox)
+            self.transport.subscribe_bncalls(self.inbox)
         else:
             self.transport.subscribe_bnstats(self.inbox)
         self.transport.subscribe_liveliness(self.inbox)
@@ -303,6 +326,11 @@ class FollowerNode:
                         return
                 continue
             request, delivery = self.pending.popleft()
+            if self.held is not None:
+                self.bn_uncalled += 1
+                log.info("no call for the BN statistics of frame %d before the request of frame %d: sent now",
+                         self.held.frame_id, request.frame_id)
+                self._send_held()
             self._wait_for_peers(request, stop)
             if stop.is_set():
                 break
@@ -316,6 +344,7 @@ class FollowerNode:
             "frames": self.frames_done,
             "frames_without_peers": self.frames_without_peers,
             "requests_superseded": self.requests_superseded,
+            "bn_uncalled": self.bn_uncalled,
             "clock_resets": self.clock_resets,
             "device_clock_ms": self.clock.now_ms(),
             **self.transport.counters.snapshot(),

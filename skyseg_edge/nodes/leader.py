@@ -407,6 +407,8 @@ class LeaderNode:
         waited_until_ms = max((a.delivery_device_ms for a in arrivals.values()), default=0.0)
         wait_device_ms = self.clock.receive(flying.deadline_device_ms if collected.past_deadline else waited_until_ms)
         times.add(stages.RESULT_WAIT, StageTime(wait_wall_ms, wait_device_ms))
+        if self.bn_hub is not None:  # results first: the participants' BN statistics only now
+            self.bn_hub.call(frame_id, sent_device_ms=self.clock.now_ms())
         for follower_id, arrival in sorted(arrivals.items()):
             follower = node_name(FOLLOWER, follower_id)
             timings = arrival.message.timings_ms  # optional: a stage the follower did not time is left out

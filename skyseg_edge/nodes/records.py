@@ -4,9 +4,9 @@ The leader writes one JSON record per frame to `frames.jsonl` as the frame compl
 end a `summary.json` built from the records and the byte counters of every node:
 
 - `frames`, `frames_complete`, `frames_degraded`, `followers`;
-- `bytes`: per message type (`patch_request`, `result`, `bnstats`, `bnaggregate`) `messages`,
-  `data_bytes`, `payload_bytes`: requests and BN aggregates (the star topology's) as the leader
-  sent them, results as the leader received them (late ones included), BN stats as the followers
+- `bytes`: per message type (`patch_request`, `result`, `bnstats`, `bnaggregate`, `bncall`)
+  `messages`, `data_bytes`, `payload_bytes`: requests, BN aggregates and calls for BN statistics
+  (the star topology's) as the leader sent them, results as the leader received them (late ones included), BN stats as the followers
   sent them (from their own reports);
 - `bytes_per_follower_per_frame`: `result` (data bytes of one refinement: the result data bytes
   received over the result messages received, late ones in both), `bnstats` (data bytes one
@@ -46,7 +46,7 @@ import numpy as np
 from skyseg_edge.atomic import write_text_atomic
 from skyseg_edge.metrics import iou_per_class, mean_iou
 
-MESSAGE_TYPES = ("patch_request", "result", "bnstats", "bnaggregate")
+MESSAGE_TYPES = ("patch_request", "result", "bnstats", "bnaggregate", "bncall")
 #: The frame records' file in a mission's output folder.
 FRAME_LOG = "frames.jsonl"
 
@@ -220,6 +220,7 @@ def summarise(records: list[dict], *, followers: int, leader_counters: Mapping,
         "result": merge_bytes([leader_counters], "received")["result"],
         "bnstats": merge_bytes(follower_counters, "sent")["bnstats"],
         "bnaggregate": merge_bytes([leader_counters], "sent")["bnaggregate"],
+        "bncall": merge_bytes([leader_counters], "sent")["bncall"],
     }
     participations = sum(len(r["cells"]) for r in records)
     summary = {

@@ -337,7 +337,7 @@ def format_summary(summary: dict) -> str:
         "| --- | ---: | ---: | ---: |",
     ]
     for kind, tally in summary["bytes"].items():
-        if kind != "bnaggregate" or tally["messages"]:  # the star topology's only
+        if kind not in ("bnaggregate", "bncall") or tally["messages"]:  # the star topology's only
             lines.append(f"| {kind} | {tally['messages']} | {tally['data_bytes']:,} | {tally['payload_bytes']:,} |")
     per = summary["bytes_per_follower_per_frame"]
     aggregate = f", BN aggregate {per['bnaggregate']:,} B" if per["bnaggregate"] else ""

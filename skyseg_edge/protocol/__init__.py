@@ -1,4 +1,4 @@
-"""Wire format: PatchRequest, RefinementResult, BnStats and BnAggregate; `encode` / `decode` with validation.
+"""Wire format: PatchRequest, RefinementResult, BnStats, BnAggregate and BnCall; `encode` / `decode` with validation.
 
     payload = encode(message, swarm="skyseg", sender="follower-2", sent_device_ms=...)
     envelope = decode(payload, expected_type=RefinementResult, num_classes=23)
@@ -30,6 +30,7 @@ from skyseg_edge.protocol.messages import (
     PAPER_RESULT_BYTES,
     RESULT_BYTES_PER_PIXEL,
     BnAggregate,
+    BnCall,
     BnStats,
     Message,
     PatchRequest,
@@ -50,6 +51,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "WIRES",
     "BnAggregate",
+    "BnCall",
     "BnStats",
     "CompactResult",
     "DecodeError",

@@ -295,9 +295,34 @@ class BnAggregate:
         return self.means.nbytes + self.variances.nbytes
 
 
-Message = PatchRequest | RefinementResult | BnStats | BnAggregate
+@dataclass(frozen=True)
+class BnCall:
+    """Leader -> follower (star BN topology): send your BN statistics of frame `frame_id` now.
+
+    The leader calls a frame's participants once the frame's results are in (or its deadline
+    passed), so that their statistics never share the leader's radio with a result of the same
+    frame (`nodes/bn_hub.py`). It carries no arrays.
+    """
+
+    MSG_TYPE: ClassVar[str] = "bncall"
+    ARRAYS: ClassVar[dict[str, tuple[np.dtype, int]]] = {}
+
+    frame_id: int
+    follower_id: int
+
+    def __post_init__(self) -> None:
+        _set(self, "frame_id", as_int(self.frame_id, "frame_id"))
+        _set(self, "follower_id", as_int(self.follower_id, "follower_id", minimum=1))
+
+    @property
+    def data_bytes(self) -> int:
+        """A call carries no arrays."""
+        return 0
+
+
+Message = PatchRequest | RefinementResult | BnStats | BnAggregate | BnCall
 
 #: Message classes by their wire `msg_type`.
 MESSAGE_TYPES: dict[str, type[Message]] = {
-    cls.MSG_TYPE: cls for cls in (PatchRequest, RefinementResult, BnStats, BnAggregate)
+    cls.MSG_TYPE: cls for cls in (PatchRequest, RefinementResult, BnStats, BnAggregate, BnCall)
 }

@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 
 #: Message type carried on each data key kind.
 MSG_TYPE_OF_KIND = {keys.PATCH: "patch_request", keys.RESULT: "result", keys.BNSTATS: "bnstats",
-                    keys.BNAGGREGATE: "bnaggregate"}
+                    keys.BNAGGREGATE: "bnaggregate", keys.BNCALL: "bncall"}
 #: The install hint when `mcap` is missing.
 INSTALL_HINT = "pip install 'skyseg-edge[record]'"
 

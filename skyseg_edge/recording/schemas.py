@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from skyseg_edge.protocol import SCHEMA_VERSION, BnStats, PatchRequest, RefinementResult
+from skyseg_edge.protocol import MESSAGE_TYPES, SCHEMA_VERSION
 from skyseg_edge.protocol.codec import DATA_ALIGN_BYTES, HEADER_FIELDS, MAX_HEADER_BYTES
 
 #: The schema and message encoding of the wire channels.
@@ -37,7 +37,7 @@ RADIO_TOPIC = "/leader/radio"
 #: The name of the mission's metadata record.
 MISSION_METADATA = "skyseg.mission"
 
-_MESSAGE_CLASSES = {cls.MSG_TYPE: cls for cls in (PatchRequest, RefinementResult, BnStats)}
+_MESSAGE_CLASSES = dict(MESSAGE_TYPES)
 #: Schema name of each message type's wire channel.
 WIRE_SCHEMA_NAMES = {msg_type: f"skyseg.{cls.__name__}" for msg_type, cls in _MESSAGE_CLASSES.items()}
 

@@ -20,6 +20,8 @@ The table (`ACCESS_TABLE`): one row per message kind and role. `{swarm}` is the 
     bnstats       leader    subscribe   {swarm}/bnstats/0/*        (star topology: from every follower)
     bnaggregate   leader    put         {swarm}/bnaggregate/*      (star topology: to any follower)
     bnaggregate   follower  subscribe   {swarm}/bnaggregate/{id}   (star topology: its own aggregates)
+    bncall        leader    put         {swarm}/bncall/*           (star topology: calls to any follower)
+    bncall        follower  subscribe   {swarm}/bncall/{id}        (star topology: its own calls)
     alive         any       token       {swarm}/alive/{role}/{id}  (its own liveliness token)
     alive         any       watch       {swarm}/alive/*/*          (everyone's tokens)
     alive         any       ask         {swarm}/alive/{role}/{id}  (who else holds its token: claim)
@@ -110,6 +112,8 @@ ACCESS_TABLE: tuple[Grant, ...] = (
     Grant(keys.BNSTATS, keys.LEADER, SUBSCRIBE, ("{swarm}/bnstats/{id}/*",)),
     Grant(keys.BNAGGREGATE, keys.LEADER, PUT, ("{swarm}/bnaggregate/*",)),
     Grant(keys.BNAGGREGATE, keys.FOLLOWER, SUBSCRIBE, ("{swarm}/bnaggregate/{id}",)),
+    Grant(keys.BNCALL, keys.LEADER, PUT, ("{swarm}/bncall/*",)),
+    Grant(keys.BNCALL, keys.FOLLOWER, SUBSCRIBE, ("{swarm}/bncall/{id}",)),
     Grant(keys.ALIVE, ANY_ROLE, TOKEN, ("{swarm}/alive/{role}/{id}",)),
     Grant(keys.ALIVE, ANY_ROLE, WATCH, ("{swarm}/alive/*/*",)),
     Grant(keys.ALIVE, ANY_ROLE, ASK, ("{swarm}/alive/{role}/{id}",)),

@@ -24,7 +24,8 @@ from skyseg_edge.transport import keys
 #: Items one lane holds before it refuses more (`queue.Full`, counted as dropped by the
 #: Transport). A node takes its whole inbox between two frames, so a real sender never has more
 #: than a frame's messages waiting: one request, one result, one BN payload per peer.
-LANE_CAPACITY = {keys.PATCH: 16, keys.RESULT: 8, keys.BNSTATS: 8, keys.BNAGGREGATE: 8, keys.ALIVE: 1024}
+LANE_CAPACITY = {keys.PATCH: 16, keys.RESULT: 8, keys.BNSTATS: 8, keys.BNAGGREGATE: 8, keys.BNCALL: 8,
+                 keys.ALIVE: 1024}
 #: Lanes an inbox opens at most (one per kind and sender); items for more senders are refused.
 MAX_LANES = 64
 

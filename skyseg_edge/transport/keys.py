@@ -5,6 +5,7 @@
     <swarm>/bnstats/<to>/<from>      follower -> follower    BnStats (one put per peer; all-to-all)
                                      follower -> leader      BnStats (<to> = 0; the star topology)
     <swarm>/bnaggregate/<follower>   leader -> follower      BnAggregate (the star topology)
+    <swarm>/bncall/<follower>        leader -> follower      BnCall (the star topology)
     <swarm>/alive/<role>/<id>        liveliness token of every node
     <swarm>/members                  the leader's queryable: followers whose tokens it holds
     <swarm>/holder/<role>/<id>       every node's queryable: when it announced itself
@@ -23,6 +24,7 @@ PATCH = "patch"
 RESULT = "result"
 BNSTATS = "bnstats"
 BNAGGREGATE = "bnaggregate"
+BNCALL = "bncall"
 ALIVE = "alive"
 MEMBERS = "members"
 HOLDER = "holder"
@@ -38,9 +40,9 @@ LEADER_ID = 0
 _FORBIDDEN_SWARM_CHARS = frozenset("/*$#?")
 _ID = re.compile(r"0|[1-9][0-9]*")
 #: Number of id chunks after `<swarm>/<kind>`.
-_ID_CHUNKS = {PATCH: 1, RESULT: 1, BNSTATS: 2, BNAGGREGATE: 1, REPORT: 1}
+_ID_CHUNKS = {PATCH: 1, RESULT: 1, BNSTATS: 2, BNAGGREGATE: 1, BNCALL: 1, REPORT: 1}
 #: Data key kinds the leader puts on (their one id chunk names the follower they go to).
-FROM_LEADER = frozenset({PATCH, BNAGGREGATE})
+FROM_LEADER = frozenset({PATCH, BNAGGREGATE, BNCALL})
 
 
 class ParsedKey(NamedTuple):
@@ -53,8 +55,8 @@ class ParsedKey(NamedTuple):
 
     @property
     def sender_id(self) -> int:
-        """The id of the node that puts on this data key: the leader's on a patch or BN-aggregate
-        key, else the last id (a result's follower, a BN-stat key's sender, a report's follower)."""
+        """The id of the node that puts on this data key: the leader's on a patch, BN-aggregate or
+        BN-call key, else the last id (a result's follower, a BN-stat key's sender, a report's follower)."""
         return LEADER_ID if self.kind in FROM_LEADER else self.ids[-1]
 
 
@@ -100,6 +102,11 @@ def bnstats_key(swarm: str, to_id: int, from_id: int) -> str:
 def bnaggregate_key(swarm: str, follower_id: int) -> str:
     """The key of the leader's BN aggregates for follower `follower_id` (the star topology)."""
     return f"{validate_swarm(swarm)}/{BNAGGREGATE}/{_id(follower_id)}"
+
+
+def bncall_key(swarm: str, follower_id: int) -> str:
+    """The key of the leader's calls for follower `follower_id`'s BN statistics (the star topology)."""
+    return f"{validate_swarm(swarm)}/{BNCALL}/{_id(follower_id)}"
 
 
 def report_key(swarm: str, follower_id: int) -> str:

@@ -47,6 +47,7 @@ from skyseg_edge.protocol import (
     PAPER_WIRE,
     WIRES,
     BnAggregate,
+    BnCall,
     BnStats,
     DecodeError,
     Envelope,
@@ -77,12 +78,13 @@ _MESSAGE_CLASS_OF_KIND: dict[str, type[Message]] = {
     keys.RESULT: RefinementResult,
     keys.BNSTATS: BnStats,
     keys.BNAGGREGATE: BnAggregate,
+    keys.BNCALL: BnCall,
 }
 #: Key kinds whose payloads are large (multi-fragment): they must never be dropped under load.
 _LARGE_KINDS = frozenset({keys.RESULT, keys.BNSTATS, keys.BNAGGREGATE})
 #: Largest payload accepted on a key kind unless the node sets its mission's own bound: a
 #: request is a few hundred bytes; results and BN statistics are bounded by the codec's limits.
-DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024}
+DEFAULT_MAX_PAYLOAD_BYTES = {keys.PATCH: 64 * 1024, keys.BNCALL: 64 * 1024}
 #: In real time, the longest a message is held past its arrival (its transit and its sender's
 #: queueing are far shorter on every profile): a wrong wall stamp can stall a node no longer.
 MAX_HOLD_MS = 10_000.0
@@ -115,8 +117,8 @@ def _declare_publisher(session: zenoh.Session, key: str, *, large: bool) -> zeno
 
 def _check_addressing(parsed: keys.ParsedKey, envelope: Envelope) -> None:
     """The key a payload came on must agree with its header and message: the swarm, the
-    follower the key names, and the sender (the leader on a patch or BN-aggregate key, the key's
-    follower on a result or BN-stat key)."""
+    follower the key names, and the sender (the leader on a patch, BN-aggregate or BN-call key,
+    the key's follower on a result or BN-stat key)."""
     message = envelope.message
     if envelope.swarm != parsed.swarm:
         raise DecodeError(f"swarm {envelope.swarm!r} in the header, {parsed.swarm!r} in the key")
@@ -237,7 +239,7 @@ class Transport(IdClaim, ReportQueries):
 
     def prepare_publishers(self, follower_ids: Iterable[int]) -> None:
         """Declare now the publishers this node will use towards these followers: the leader's
-        patch-request and BN-aggregate keys; a follower's own result key and its BN-stat keys to
+        patch-request, BN-aggregate and BN-call keys; a follower's own result key and its BN-stat keys to
         the others and to the leader (the star topology's).
 
         Through a router, a peer learns where the subscribers of a key are only after it has
@@ -248,6 +250,7 @@ class Transport(IdClaim, ReportQueries):
         if self.role == keys.LEADER:
             wanted = [keys.patch_key(self.swarm, i) for i in follower_ids]
             wanted += [keys.bnaggregate_key(self.swarm, i) for i in follower_ids]
+            wanted += [keys.bncall_key(self.swarm, i) for i in follower_ids]
         else:
             wanted = [keys.result_key(self.swarm, self.node_id), keys.bnstats_key(self.swarm, keys.LEADER_ID, self.node_id)]
             wanted += [keys.bnstats_key(self.swarm, i, self.node_id) for i in follower_ids if i != self.node_id]
@@ -293,6 +296,12 @@ class Transport(IdClaim, ReportQueries):
         key = keys.bnaggregate_key(self.swarm, aggregate.follower_id)
         receiver = keys.node_name(keys.FOLLOWER, aggregate.follower_id)
         return self._send(key, aggregate, receiver=receiver, sent_device_ms=sent_device_ms)
+
+    def send_bncall(self, call: BnCall, *, sent_device_ms: float = 0.0) -> int:
+        """Call follower `call.follower_id` for its BN statistics of `call.frame_id`; the payload bytes."""
+        key = keys.bncall_key(self.swarm, call.follower_id)
+        receiver = keys.node_name(keys.FOLLOWER, call.follower_id)
+        return self._send(key, call, receiver=receiver, sent_device_ms=sent_device_ms)
 
     def wait_for_subscribers(self, key: str, timeout_s: float) -> bool:
         """Wait until some subscriber matches `key` (a key built by `keys`); False on timeout."""
@@ -364,6 +373,10 @@ class Transport(IdClaim, ReportQueries):
     def subscribe_bnaggregates(self, inbox: queue.Queue) -> None:
         """The leader's BN aggregates for this follower (the star topology) go to `inbox`."""
         self._subscribe(keys.bnaggregate_key(self.swarm, self.node_id), keys.BNAGGREGATE, inbox)
+
+    def subscribe_bncalls(self, inbox: queue.Queue) -> None:
+        """The leader's calls for this follower's BN statistics (the star topology) go to `inbox`."""
+        self._subscribe(keys.bncall_key(self.swarm, self.node_id), keys.BNCALL, inbox)
 
     def subscribe_bnstats(self, inbox: queue.Queue) -> None:
         """BN stats addressed to this follower go to `inbox` as `Received`."""
