@@ -145,6 +145,7 @@ def fast_checks(camera: str, followers: int, frames: int, measured: dict) -> lis
         ("results sent", "mission", followers * frames, by_type["result"]["messages"]),
         ("BN-stat messages sent", "mission", bn_messages, by_type["bnstats"]["messages"]),
         ("BN aggregates sent", "mission", bn_messages, by_type["bnaggregate"]["messages"]),
+        ("calls for BN statistics sent", "mission", bn_messages, by_type["bncall"]["messages"]),
     ]
     rows = [(figure, source, expected, value, expected == value) for figure, source, expected, value in rows]
     if camera == "sdd":

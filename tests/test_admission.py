@@ -102,12 +102,14 @@ def test_a_bn_aggregate_names_members_that_flew_its_frame():
         assert refused.value.reason == reason
 
 
-def test_a_call_for_bn_statistics_is_for_the_frame_whose_statistics_the_follower_holds():
+def test_a_call_for_bn_statistics_is_for_statistics_the_follower_holds_or_has_yet_to_compute():
     call = BnCall(frame_id=4, follower_id=1)
-    check_bncall(call, held_frame=4)
-    for held_frame in (None, 3, 5):  # nothing held (sent already, or never computed), or another frame's
+    check_bncall(call, held_frame=4, served_frame=4)  # held
+    check_bncall(call, held_frame=None, served_frame=3)  # the frame to come: a follower past the deadline
+    check_bncall(call, held_frame=None, served_frame=None)
+    for held_frame, served_frame in ((None, 4), (None, 5), (5, 5)):  # sent already
         with pytest.raises(DecodeError) as refused:
-            check_bncall(call, held_frame=held_frame)
+            check_bncall(call, held_frame=held_frame, served_frame=served_frame)
         assert refused.value.reason == "frame_id"
 
 

@@ -102,7 +102,8 @@ def _flown(mission: missions.Mission, bnstats_bytes_per_peer: int) -> missions.F
     by_type = {"patch_request": tally(n * frames, 0), "result": tally(n * frames, n * frames * result_bytes),
                "bnstats": tally(bn_messages * frames, bn_messages * frames * bnstats_bytes_per_peer),
                "bnaggregate": tally(bn_messages * frames if star else 0,
-                                    bn_messages * frames * bnstats_bytes_per_peer if star else 0)}
+                                    bn_messages * frames * bnstats_bytes_per_peer if star else 0),
+               "bncall": tally(bn_messages * frames if star else 0, 0)}
     summary = {"bytes": by_type, "bytes_per_follower_per_frame": {
         "result": result_bytes, "bnstats": bn_messages * bnstats_bytes_per_peer // n,
         "bnaggregate": bn_messages * bnstats_bytes_per_peer // n if star else 0}}

@@ -17,7 +17,8 @@ acts on a field these checks have not seen.
 - A BN aggregate (follower, the star topology): its contributors are members of the swarm, and
   other participants of that frame when the follower flew it.
 - A call for BN statistics (follower, the star topology): of the frame whose statistics the
-  follower holds, not yet sent.
+  follower holds, or of a frame it has yet to compute (a call for statistics already sent is
+  refused).
 - A follower's report (leader, at the end of the mission): in that follower's name, with counters
   of the shape the summary adds up (tallies of non-negative integers, per type, link and frame).
 
@@ -119,13 +120,14 @@ def check_bnaggregate(aggregate: BnAggregate, config: MissionConfig, *, particip
                               f"(participants {list(participants)})", reason="contributors")
 
 
-def check_bncall(call: BnCall, *, held_frame: int | None) -> None:
+def check_bncall(call: BnCall, *, held_frame: int | None, served_frame: int | None) -> None:
     """The leader's call for BN statistics, for the follower it is addressed to: `held_frame` is
-    the frame whose statistics that follower holds for the call (None: it holds none)."""
-    if held_frame is None or call.frame_id != held_frame:
-        held = "none" if held_frame is None else f"those of frame {held_frame}"
-        raise DecodeError(f"a call for the BN statistics of frame {call.frame_id}; this follower holds {held}",
-                          reason="frame_id")
+    the frame whose statistics that follower holds for the call (None: it holds none),
+    `served_frame` the last frame it computed (None: none yet)."""
+    if call.frame_id == held_frame or served_frame is None or call.frame_id > served_frame:
+        return
+    raise DecodeError(f"a call for the BN statistics of frame {call.frame_id}, which this follower computed "
+                      f"and sent already (its last frame {served_frame})", reason="frame_id")
 
 
 _TALLY_FIELDS = ("messages", "data_bytes", "payload_bytes")

@@ -12,8 +12,9 @@ Per patch request (frame t):
    each other participant of frame t (results first: the result path never waits for peers);
    in the star it holds them until the leader calls for them (`protocol.BnCall`, once the
    frame's results are in, so that they never share the leader's radio with a result of the
-   frame), and sends them once to the leader. Statistics still held when the next request
-   comes (the call lost, or never sent) go then.
+   frame), and sends them once to the leader: at once where the call came first (the follower
+   missed the deadline). Statistics still held when the next request comes (the call lost)
+   go then.
 
 Every message is checked against the mission before it is used (`nodes/admission.py`);
 malformed ones are counted with their reason and dropped. No message moves a barrier that later
@@ -110,8 +111,10 @@ class FollowerNode:
         #: The star BN topology: the leader gates and aggregates; frames of the aggregates received.
         self.star = config.bn_topology == STAR
         self.bn_aggregated: set[int] = set()
-        #: The star: this follower's statistics of its last frame, held for the leader's call.
+        #: The star: this follower's statistics of its last frame, held for the leader's call,
+        #: and the frames called before their statistics were computed.
         self.held: BnStats | None = None
+        self.called: set[int] = set()
         #: Held statistics sent when the next request came, uncalled.
         self.bn_uncalled = 0
 
@@ -122,7 +125,8 @@ class FollowerNode:
         if isinstance(message, PatchRequest):
             check_request(message, self.world, self.config)
         elif isinstance(message, BnCall):
-            check_bncall(message, held_frame=self.held and self.held.frame_id)
+            check_bncall(message, held_frame=self.held and self.held.frame_id,
+                         served_frame=self.previous and self.previous.frame_id)
         elif isinstance(message, BnAggregate):
             flown = self.previous if self.previous is not None and self.previous.frame_id == message.frame_id else None
             check_bnaggregate(message, self.config, participants=flown and flown.participants)
@@ -150,6 +154,7 @@ class FollowerNode:
             self.bn_refused.clear()
             self.bn_aggregated.clear()
             self.held = None
+            self.called.clear()
             if self.gate:
                 self.gate.clear()
             self.previous = None
@@ -177,8 +182,13 @@ class FollowerNode:
             while len(self.bn_aggregated) > _BN_DELIVERIES_KEPT:
                 self.bn_aggregated.remove(min(self.bn_aggregated))
         elif isinstance(message, BnCall):
-            self.clock.receive(delivery.delivery_device_ms)
-            self._send_held()
+            if self.held is not None and self.held.frame_id == message.frame_id:
+                self.clock.receive(delivery.delivery_device_ms)
+                self._send_held()
+            else:  # a frame still to compute: its statistics go as soon as they are
+                self.called.add(message.frame_id)
+                while len(self.called) > _BN_DELIVERIES_KEPT:
+                    self.called.remove(min(self.called))
         elif isinstance(message, PatchRequest):
             if len(self.pending) == MAX_PENDING_REQUESTS:
                 dropped, _ = self.pending.popleft()
@@ -294,8 +304,11 @@ class FollowerNode:
         peers = [peer for peer in request.participants if peer != self.id]
         if output.statistics is not None and peers:
             stats = output.statistics.to_message(request.frame_id, self.id)
-            if self.star:  # sent when the leader calls
+            if self.star:  # sent when the leader calls (or now, if it called already)
                 self.held = stats
+                if request.frame_id in self.called:
+                    self.called.discard(request.frame_id)
+                    self._send_held()
             else:
                 for to_id in peers:
                     self.transport.send_bnstats(to_id, stats, sent_device_ms=self.clock.now_ms())
