@@ -73,3 +73,22 @@ def processes_mentioning(text: str) -> list[tuple[int, str]]:
     """(pid, command line) of processes whose command line contains `text` (not this one),
     unreaped zombies included: a test counts those as left behind."""
     return bench_nodes.processes_mentioning(text, zombies=True)
+
+
+def fly_killing_follower_2(out_dir: Path, weights: tuple[Path, Path], *, followers: int, frames: int,
+                           after_frames: int, extra: tuple[str, ...] = ()) -> list[dict]:
+    """A `swarm` mission (`--deadline-ms 8000`) whose follower 2 is killed (SIGKILL) once
+    `after_frames` frames are written; its frame records once the launcher ended with 0."""
+    leader, follower = weights
+    swarm = start(skyseg("swarm", "--followers", str(followers), "--frames", str(frames), "--out", str(out_dir),
+                         "--quiet", "--leader-weights", str(leader), "--follower-weights", str(follower),
+                         "--no-pictures", "--deadline-ms", "8000", *extra), out_dir / "swarm.log")
+    try:
+        wait_for(lambda: len(frames_written(out_dir)) >= after_frames, 180, f"{after_frames} frame(s)")
+        victims = [pid for pid, _ in processes_mentioning(str(out_dir / "follower-2.json"))]
+        assert len(victims) == 1, "follower 2 is not running"
+        os.kill(victims[0], signal.SIGKILL)
+        assert swarm.wait(timeout=240) == 0, (out_dir / "swarm.log").read_text()
+    finally:
+        stop_all([swarm])
+    return frames_written(out_dir)

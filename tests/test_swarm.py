@@ -24,6 +24,7 @@ from skyseg_edge.transport import free_loopback_ports, loopback_endpoint
 from skyseg_edge.world import mission_world
 from swarm_support import (
     TEST_FRAMES,
+    fly_killing_follower_2,
     frames_written,
     processes_mentioning,
     random_weights,
@@ -214,20 +215,8 @@ def test_a_compact_wire_mission_sends_at_most_100_kb_per_result_and_fuses_the_pa
 
 
 def test_killing_a_follower_mid_run_degrades_its_cells_and_the_run_ends(tmp_path, weights):
-    leader, follower = weights
     frames = 6
-    swarm = start(skyseg("swarm", "--followers", "3", "--frames", str(frames), "--out", str(tmp_path), "--quiet",
-                         "--leader-weights", str(leader), "--follower-weights", str(follower),
-                         "--no-pictures", "--deadline-ms", "8000"), tmp_path / "swarm.log")
-    try:
-        wait_for(lambda: len(frames_written(tmp_path)) >= 2, 180, "two frames")
-        victims = [pid for pid, cmdline in processes_mentioning(str(tmp_path / "follower-2.json"))]
-        assert len(victims) == 1, "follower 2 is not running"
-        os.kill(victims[0], signal.SIGKILL)
-        assert swarm.wait(timeout=240) == 0, (tmp_path / "swarm.log").read_text()
-    finally:
-        stop_all([swarm])
-    records = frames_written(tmp_path)
+    records = fly_killing_follower_2(tmp_path, weights, followers=3, frames=frames, after_frames=2)
     assert [r["frame"] for r in records] == list(range(frames))
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["frames"] == frames

@@ -9,14 +9,12 @@ every frame fused.
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 
 import pytest
 
 from skyseg_edge.nodes import stages
-from swarm_support import frames_written, processes_mentioning, random_weights, skyseg, start, stop_all, wait_for
+from swarm_support import fly_killing_follower_2, frames_written, processes_mentioning, random_weights, skyseg
 
 pytestmark = pytest.mark.slow
 
@@ -109,20 +107,9 @@ def test_on_a_link_bound_swarm_the_next_capture_waits_so_a_pipelined_frame_is_no
 
 
 def test_a_follower_killed_mid_mission_leaves_the_pipelined_leader_fusing_every_frame(tmp_path, weights):
-    leader, follower = weights
     frames = 5
-    swarm = start(skyseg("swarm", "--followers", "2", "--frames", str(frames), "--out", str(tmp_path), "--quiet",
-                         "--leader-weights", str(leader), "--follower-weights", str(follower),
-                         "--no-pictures", "--deadline-ms", "8000", "--pipeline"), tmp_path / "swarm.log")
-    try:
-        wait_for(lambda: len(frames_written(tmp_path)) >= 1, 180, "one frame")
-        victims = [pid for pid, _ in processes_mentioning(str(tmp_path / "follower-2.json"))]
-        assert len(victims) == 1, "follower 2 is not running"
-        os.kill(victims[0], signal.SIGKILL)
-        assert swarm.wait(timeout=240) == 0, (tmp_path / "swarm.log").read_text()
-    finally:
-        stop_all([swarm])
-    records = frames_written(tmp_path)
+    records = fly_killing_follower_2(tmp_path, weights, followers=2, frames=frames, after_frames=1,
+                                     extra=("--pipeline",))
     assert [r["frame"] for r in records] == list(range(frames))
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["frames"] == frames and summary["frames_degraded"] >= 1

@@ -198,8 +198,34 @@ class RefinementResult:
         return self.labels.nbytes + self.probabilities.nbytes
 
 
+class _Statistics:
+    """What BnStats and BnAggregate share: `means` and `variances`, float16 (C,), one entry per
+    BN channel in the layout `layout_fingerprint`."""
+
+    layout_fingerprint: str
+    means: np.ndarray
+    variances: np.ndarray
+
+    def _check_statistics(self) -> None:
+        as_text(self.layout_fingerprint, "layout_fingerprint", max_chars=MAX_FINGERPRINT_CHARS)
+        as_array(self.means, "means", BN_DTYPE, 1)
+        as_array(self.variances, "variances", BN_DTYPE, 1)
+        if self.means.shape != self.variances.shape:
+            raise ValueError(
+                f"means ({self.means.size}) and variances ({self.variances.size}) differ in length"
+            )
+
+    @property
+    def channels(self) -> int:
+        return self.means.size
+
+    @property
+    def data_bytes(self) -> int:
+        return self.means.nbytes + self.variances.nbytes
+
+
 @dataclass(frozen=True, eq=False)
-class BnStats:
+class BnStats(_Statistics):
     """Follower -> follower: BN statistics of `sender_id` after adapting on frame `frame_id`.
 
     `means` and `variances` are float16 (C,), one entry per BN channel in the model's layout,
@@ -221,21 +247,7 @@ class BnStats:
     def __post_init__(self) -> None:
         _set(self, "frame_id", as_int(self.frame_id, "frame_id"))
         _set(self, "sender_id", as_int(self.sender_id, "sender_id"))
-        as_text(self.layout_fingerprint, "layout_fingerprint", max_chars=MAX_FINGERPRINT_CHARS)
-        as_array(self.means, "means", BN_DTYPE, 1)
-        as_array(self.variances, "variances", BN_DTYPE, 1)
-        if self.means.shape != self.variances.shape:
-            raise ValueError(
-                f"means ({self.means.size}) and variances ({self.variances.size}) differ in length"
-            )
-
-    @property
-    def channels(self) -> int:
-        return self.means.size
-
-    @property
-    def data_bytes(self) -> int:
-        return self.means.nbytes + self.variances.nbytes
+        self._check_statistics()
 
 
 def _contributors(value: object, follower_id: int) -> tuple[int, ...]:
@@ -254,7 +266,7 @@ def _contributors(value: object, follower_id: int) -> tuple[int, ...]:
 
 
 @dataclass(frozen=True, eq=False)
-class BnAggregate:
+class BnAggregate(_Statistics):
     """Leader -> follower (star BN topology): the mean of the BN statistics of frame `frame_id`
     that `contributors` (ascending follower ids, never the addressee `follower_id`) shared with
     the leader.
@@ -278,21 +290,7 @@ class BnAggregate:
         _set(self, "frame_id", as_int(self.frame_id, "frame_id"))
         _set(self, "follower_id", as_int(self.follower_id, "follower_id"))
         _set(self, "contributors", _contributors(self.contributors, self.follower_id))
-        as_text(self.layout_fingerprint, "layout_fingerprint", max_chars=MAX_FINGERPRINT_CHARS)
-        as_array(self.means, "means", BN_DTYPE, 1)
-        as_array(self.variances, "variances", BN_DTYPE, 1)
-        if self.means.shape != self.variances.shape:
-            raise ValueError(
-                f"means ({self.means.size}) and variances ({self.variances.size}) differ in length"
-            )
-
-    @property
-    def channels(self) -> int:
-        return self.means.size
-
-    @property
-    def data_bytes(self) -> int:
-        return self.means.nbytes + self.variances.nbytes
+        self._check_statistics()
 
 
 @dataclass(frozen=True)
