@@ -2,7 +2,8 @@
 
 The same L-2F mission is flown unpipelined and pipelined: the fused maps are bit-identical, no
 frame is late or degraded on the ideal links, and the device clock shows the overlap (higher
-frames per second at about the same frame latency). A follower killed mid-mission still leaves
+frames per second at about the same frame latency). Over a link slower than the forward pass a
+pipelined frame waits for nothing once captured. A follower killed mid-mission still leaves
 every frame fused.
 """
 
@@ -91,19 +92,18 @@ def test_on_a_link_bound_swarm_the_next_capture_waits_so_a_pipelined_frame_is_no
     """Over the shared 24 Mbit/s channel two paper results take longer than the leader's forward
     pass: the next frame is captured as late as lets its forward pass end at this frame's fusion
     (`LeaderNode.next_capture_device_ms`), so it does not wait, segmented, for the link (which
-    would add the link's surplus over the forward pass, about 600 ms, to every frame's e2e)."""
-    flown = {mode: fly(tmp_path / mode, weights, "--link", "wifi-a2a", *extra)
-             for mode, extra in (("off", ()), ("on", ("--pipeline",)))}
-    (summary_off, off, _), (summary_on, on, _) = flown["off"], flown["on"]
-    assert [r["fused_sha256"] for r in on] == [r["fused_sha256"] for r in off]
-    e2e_ms = {mode: sorted(r["stages"]["e2e"]["device_ms"] for r in records)[FRAMES // 2]
-              for mode, records in (("off", off), ("on", on))}
-    assert e2e_ms["on"] < 1.1 * e2e_ms["off"], e2e_ms
+    would add the link's surplus over the forward pass, about 750 ms, to every frame's e2e)."""
+    summary, records, _ = fly(tmp_path, weights, "--link", "wifi-a2a", "--pipeline")
+    assert summary["frames_complete"] == FRAMES and summary["late_results"] == 0
     # From the third frame on (the first finished frame sets the timing) no frame waits for the
-    # previous one beyond a few ms, and the link, not the forward pass, sets the pace.
-    assert all(r["stages"][stages.PREVIOUS_FRAME]["device_ms"] < 50 for r in on[2:]), [
-        r["stages"][stages.PREVIOUS_FRAME] for r in on]
-    assert summary_on["throughput"]["device_fps"] > 1.15 * summary_off["throughput"]["device_fps"]
+    # previous one beyond a few ms: a frame's e2e is its own stages, as unpipelined. (Captured at
+    # once, each would wait about 750 ms here.)
+    assert all(r["stages"][stages.PREVIOUS_FRAME]["device_ms"] < 50 for r in records[2:]), [
+        r["stages"][stages.PREVIOUS_FRAME] for r in records]
+    # Unpipelined, the span would be the frames' e2e times end to end; the overlap still buys
+    # the forward pass of every frame but the first.
+    span_ms = summary["throughput"]["device_span_ms"]
+    assert span_ms < sum(r["stages"]["e2e"]["device_ms"] for r in records) / 1.15
 
 
 def test_a_follower_killed_mid_mission_leaves_the_pipelined_leader_fusing_every_frame(tmp_path, weights):

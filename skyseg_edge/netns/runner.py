@@ -274,8 +274,12 @@ def up(compose_path: Path, run_dir: Path, parser: argparse.ArgumentParser, *, ex
         teardown(state, log=log)
         raise
     teardown(state, log=log)
-    for popen in popens.values():
-        popen.wait()
+    for popen in popens.values():  # one that was not in its namespace yet when teardown looked
+        try:
+            popen.wait(timeout=processes.STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            popen.kill()
+            popen.wait()
     return code
 
 
