@@ -274,12 +274,10 @@ def up(compose_path: Path, run_dir: Path, parser: argparse.ArgumentParser, *, ex
         teardown(state, log=log)
         raise
     teardown(state, log=log)
-    for popen in popens.values():  # one that was not in its namespace yet when teardown looked
-        try:
-            popen.wait(timeout=processes.STOP_GRACE_S)
-        except subprocess.TimeoutExpired:
+    for popen in popens.values():
+        if popen.poll() is None:  # not in its namespace yet when teardown looked (`ip netns exec` starting)
             popen.kill()
-            popen.wait()
+        popen.wait()
     return code
 
 
@@ -338,13 +336,16 @@ def teardown(state: RunState, *, log: Log = print) -> list[traffic.LinkTraffic]:
 
 @contextlib.contextmanager
 def _signals_interrupt():
-    """SIGTERM raises KeyboardInterrupt, like SIGINT, so both tear down."""
+    """SIGINT and SIGTERM raise KeyboardInterrupt, so both tear down. SIGINT gets its handler
+    here too: a process started in the background by a non-interactive shell inherits SIGINT
+    ignored, and Python then installs none of its own."""
 
     def interrupt(_signum: int, _frame: object) -> None:
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
