@@ -36,10 +36,10 @@ from skyseg_edge.data import (
     selection_cells,
 )
 
-#: Camera ids in capture seeds: the leader, followers (which add the box corner), and the
-#: single high-cost UAV of the baselines.
 #: Scenes a World keeps in memory: the one being fused and the next one being captured.
 RECENT_SCENES = 2
+#: Camera ids in capture seeds: the leader, followers (which add the box corner), and the
+#: single high-cost UAV of the baselines.
 _LEADER_CAMERA = 0
 _FOLLOWER_CAMERA = 1
 _SINGLE_UAV_CAMERA = 2
