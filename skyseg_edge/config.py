@@ -28,6 +28,11 @@ PAPER_BN_AGGREGATION = "mean"
 #: The missions' rule: the paper's. The median, which bounds what one faulty peer can do, is
 #: opt-in: on honest validation data it cost more than 0.2 mIoU points (docs/algorithms.md).
 DEFAULT_BN_AGGREGATION = PAPER_BN_AGGREGATION
+#: How the leader reads the paper's LN adaptation (`adapt.ln`): per channel, or one of the two
+#: literal scalar readings.
+LN_FORMS = ("channel", "scalar", "scalar-norm")
+#: The form a leader adapts with, chosen on the validation split (docs/algorithms.md).
+DEFAULT_LN_FORM = "channel"
 
 #: Where the followers' BN statistics go (`adapt.star`): `all-to-all`, the paper's (each follower
 #: to every other participant), or `star` (each follower to the leader, which returns to each

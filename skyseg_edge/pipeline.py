@@ -42,7 +42,14 @@ from skyseg_edge.adapt import (
 from skyseg_edge.adapt.gate import BnGate
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA
 from skyseg_edge.adapt.star import enter_aggregate, mean_of_others
-from skyseg_edge.config import ALL_TO_ALL, DEFAULT_BN_AGGREGATION, STAR, MissionConfig, check_bn_topology
+from skyseg_edge.config import (
+    ALL_TO_ALL,
+    DEFAULT_BN_AGGREGATION,
+    DEFAULT_LN_FORM,
+    STAR,
+    MissionConfig,
+    check_bn_topology,
+)
 from skyseg_edge.data import Box
 from skyseg_edge.fusion import FusedMap, Refinement, fuse_refinements
 from skyseg_edge.models import Checkpoint, SegmentationOutput, family, image_to_tensor
@@ -111,16 +118,17 @@ def probabilities_and_labels(logits: torch.Tensor, out_hw: tuple[int, int]) -> t
 
 
 class LeaderModel:
-    """The leader's SegFormer with optional LN adaptation, on `device` (a torch device; its
-    inputs go there, its results come back to the CPU)."""
+    """The leader's SegFormer with optional LN adaptation (in `ln_form`, `config.LN_FORMS`), on
+    `device` (a torch device; its inputs go there, its results come back to the CPU)."""
 
     def __init__(self, checkpoint: Checkpoint, *, adapt: bool = True, alpha: float = DEFAULT_ALPHA,
-                 device: str | torch.device = "cpu"):
+                 ln_form: str = DEFAULT_LN_FORM, device: str | torch.device = "cpu"):
         if family(checkpoint.model_name) != "segformer":
             raise ValueError(f"the leader needs a SegFormer (its attention selects patches), got {checkpoint.model_name}")
         self.checkpoint = checkpoint
         self.model = checkpoint.model.eval()
-        self.ln: LnAdaptation | None = adapt_layer_norms(self.model, checkpoint.norm_stats, alpha) if adapt else None
+        self.ln: LnAdaptation | None = (adapt_layer_norms(self.model, checkpoint.norm_stats, alpha, form=ln_form)
+                                        if adapt else None)
         self.device = torch.device(device)
         self.model.to(self.device)  # after the adaptive layers are in, so their statistics move too
 

@@ -47,21 +47,45 @@ _SINGLE_UAV_CAMERA = 2
 
 @dataclass(frozen=True)
 class Weather:
-    """A test-time shift: `clean` or one of the corruptions at severity 1-5."""
+    """A test-time shift: `clean` or one of the corruptions at severity 1-5.
+
+    onset_scene: scenes before this index are seen clear, the corruption from it on (a stream
+    that flies into weather at a stated frame; 0: from the first scene).
+    gradient: the corruption's strength varies across the scene, from none at its west edge to
+    full at its east edge, so followers over different cells see different shifts; each pixel
+    of a capture blends the clear and the corrupted capture by its ground position's weight.
+    """
 
     corruption: str = CLEAN
     severity: int = 5
+    onset_scene: int = 0
+    gradient: bool = False
 
     def __post_init__(self) -> None:
         if self.corruption not in WEATHERS:
             raise ValueError(f"unknown weather {self.corruption!r}; valid: {', '.join(WEATHERS)}")
         if not 1 <= self.severity <= 5:
             raise ValueError(f"severity must be 1..5, got {self.severity}")
+        if self.onset_scene < 0:
+            raise ValueError(f"the weather's onset scene must be 0 or more, got {self.onset_scene}")
 
-    def apply(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        if self.corruption == CLEAN:
+    def corrupts(self, scene_index: int) -> bool:
+        return self.corruption != CLEAN and scene_index >= self.onset_scene
+
+    def apply(self, image: np.ndarray, rng: np.random.Generator, *, scene_index: int = 0,
+              x_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+        """`image` (H, W, 3) uint8 under this weather. x_range: the west and east edges of the
+        capture as fractions of the scene's width (where the gradient's weight is read)."""
+        if not self.corrupts(scene_index):
             return image
-        return corrupt(image, self.corruption, self.severity, rng)
+        corrupted = corrupt(image, self.corruption, self.severity, rng)
+        if not self.gradient:
+            return corrupted
+        width = image.shape[1]
+        west, east = x_range
+        weight = (west + (east - west) * (np.arange(width) + 0.5) / width).astype(np.float32)[None, :, None]
+        blended = image.astype(np.float32) + weight * (corrupted.astype(np.float32) - image.astype(np.float32))
+        return np.clip(np.rint(blended), 0, 255).astype(np.uint8)
 
 
 class World:
@@ -158,13 +182,14 @@ class World:
         """The leader's wide low-definition capture, (leader_h, leader_w, 3) uint8."""
         rng = np.random.default_rng([self.seed, index, _LEADER_CAMERA])
         image = leader_capture(self.scene(index), self.setup, rng=rng)
-        return self.weather.apply(image, rng)
+        return self.weather.apply(image, rng, scene_index=index)
 
     def follower_image(self, index: int, box: Box) -> np.ndarray:
         """A follower's high-definition capture of `box`, (follower_h, follower_w, 3) uint8."""
         rng = np.random.default_rng([self.seed, index, _FOLLOWER_CAMERA, box.x0, box.y0])
         image = follower_capture(self.scene(index), box, self.setup, rng=rng)
-        return self.weather.apply(image, rng)
+        width = self.scene_hw(index)[1]
+        return self.weather.apply(image, rng, scene_index=index, x_range=(box.x0 / width, box.x1 / width))
 
     def single_uav_image(self, index: int) -> np.ndarray:
         """The baselines' capture: one high-cost UAV sees the whole scene at the fused size,
@@ -172,17 +197,19 @@ class World:
         rng = np.random.default_rng([self.seed, index, _SINGLE_UAV_CAMERA])
         setup = dataclasses.replace(self.setup, leader_hw=self.setup.fused_hw)
         image = leader_capture(self.scene(index), setup, rng=rng)
-        return self.weather.apply(image, rng)
+        return self.weather.apply(image, rng, scene_index=index)
 
     def ground_truth(self, index: int) -> np.ndarray:
         """Labels on the fused grid, (fused_h, fused_w)."""
         return fused_ground_truth(self.scene(index), self.setup)
 
 
-def mission_world(config: MissionConfig) -> World:
-    """The world of a mission: its data set and split, cameras (size, grid, sensor) and weather."""
+def mission_world(config: MissionConfig, *, onset_scene: int = 0, gradient: bool = False) -> World:
+    """The world of a mission: its data set and split, cameras (size, grid, sensor) and weather
+    (its corruption from `onset_scene` on, across the scene if `gradient`: see `Weather`)."""
     dataset = open_dataset(config.dataset, config.split)
     base = PAPER_CAMERAS.get(config.camera, dataset.camera)
     setup = dataclasses.replace(base, grid=tuple(config.grid), low_cost=config.low_cost)
-    return World(config.dataset, config.split, setup=setup, weather=Weather(config.corruption, config.severity),
-                 seed=config.seed, cache_dir=config.scene_cache or None)
+    weather = Weather(config.corruption, config.severity, onset_scene=onset_scene, gradient=gradient)
+    return World(config.dataset, config.split, setup=setup, weather=weather, seed=config.seed,
+                 cache_dir=config.scene_cache or None)

@@ -127,3 +127,30 @@ def test_the_input_is_restandardised_from_the_ema_to_the_source_statistics_with_
         restandardised = (tokens - mu_ema) / torch.sqrt(var_ema + layer.eps) * torch.sqrt(var_src + layer.eps) + mu_src
         expected = torch.nn.functional.layer_norm(restandardised, (16,), layer.weight, layer.bias, layer.eps)
         assert torch.allclose(layer(tokens), expected, atol=1e-5)
+
+
+def test_the_scalar_norm_reading_normalises_every_token_with_the_running_scalar_statistics():
+    """The paper's formula read literally as the LayerNorm's own statistics: one EMA mean and
+    variance over C x H x W (from the source ones, alpha 0.05) in place of each token's, then the
+    affine weight and bias; computed here in float64 from the layer's input."""
+    model, stats = model_and_stats()
+    adapt_layer_norms(model, stats, form="scalar-norm")
+    layer = model.norm
+    with torch.no_grad():
+        tokens = model.embed(shifted_input().flatten(2).transpose(1, 2)).double()
+        mean_c, var_c = stats["norm.mean"].double(), stats["norm.var"].double()
+        mu_src = mean_c.mean()
+        var_src = (var_c + mean_c**2).mean() - mu_src**2  # the pooled per-channel statistics
+        mu_ema = 0.95 * mu_src + 0.05 * tokens.mean()
+        var_ema = 0.95 * var_src + 0.05 * ((tokens - tokens.mean()) ** 2).mean()
+        expected = (tokens - mu_ema) / torch.sqrt(var_ema + layer.eps) * layer.weight.double() + layer.bias.double()
+        adapted = layer(tokens.float())
+        assert torch.allclose(adapted.double(), expected, atol=1e-5)
+        per_token = torch.nn.functional.layer_norm(tokens.float(), (16,), layer.weight, layer.bias, layer.eps)
+        assert (adapted - per_token).abs().max() > 0.1, "not the trained LayerNorm's per-token normalisation"
+
+
+def test_an_unknown_reading_is_named_with_the_valid_ones():
+    model, stats = model_and_stats()
+    with pytest.raises(ValueError, match="valid: channel, scalar, scalar-norm"):
+        adapt_layer_norms(model, stats, form="token")

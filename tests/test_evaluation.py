@@ -26,6 +26,8 @@ from swarm_support import random_weights
 pytestmark = pytest.mark.slow
 
 TABLE_KEYS = ["overall", "adaptation", "followers", "selectors", "fusion", "weights"]
+#: `--quick` also smoke-tests the tables that isolate a mechanism.
+ISOLATING_TABLE_KEYS = ["mechanisms", "ln_forms", "selector_grid", "weather_switch"]
 #: DESIGN section 1: per follower per frame at 600x400.
 FUSION_DATA_BYTES = 1_440_000
 BNSTATS_DATA_BYTES = {"L-F": 0, "L-2F": 71_488, "L-3F": 142_976}
@@ -132,9 +134,9 @@ def quick_run(weights, tmp_path_factory):
     return json.loads(out.read_text()), out, completed.stdout
 
 
-def test_quick_eval_writes_the_six_tables_in_order(quick_run):
+def test_quick_eval_writes_the_six_tables_in_order_then_the_isolating_ones(quick_run):
     document, _, _ = quick_run
-    assert list(document["tables"]) == TABLE_KEYS
+    assert list(document["tables"]) == TABLE_KEYS + ISOLATING_TABLE_KEYS
     for key, rows in document["tables"].items():
         assert rows, key
         for row in rows:
@@ -146,7 +148,7 @@ def test_quick_eval_writes_the_six_tables_in_order(quick_run):
     assert [r["method"] for r in document["tables"]["selectors"]] == \
         ["Attention", "Random", "Order", "Reverse order", "Entropy", "Oracle"]
     assert [r["method"] for r in document["tables"]["fusion"]] == ["Seg_Rep", "Seg_Prob", "Hyb_Rep", "Hyb_Prob"]
-    assert document["config"]["frames"] == 3 and document["config"]["weathers"] == ["clean", "fog"]
+    assert document["config"]["frames"] == 2 and document["config"]["weathers"] == ["clean", "fog"]
     assert document["git_commit"] is None or len(document["git_commit"]) == 40
 
 
@@ -172,6 +174,13 @@ def test_quick_eval_reports_tx2_latency_and_shared_rows(quick_run):
 
     assert row("selectors", "Attention") == row("weights", "w = (0.1, 0.2, 0.3, 0.4)")
     assert row("fusion", "Hyb_Prob") == row("adaptation", "SkySeg L-3F w/ adaptation")
+    assert row("ln_forms", "L-3F, LN channel (default)") == row("adaptation", "SkySeg L-3F w/ adaptation")
+    assert row("selector_grid", "Random, L-F") == row("selectors", "Random")
+    switch = row("weather_switch", "SkySeg L-3F w/ adaptation")
+    assert {k: switch[k] for k in ("clean", "fog", "mean")} == row("adaptation", "SkySeg L-3F w/ adaptation"), \
+        "with the weather from frame 0, the switch table scores the adaptation table's frames"
+    assert switch["recovery:fog"] is None, "2 frames are too few to read a recovery"
+    assert isinstance(switch["gain:fog"], float) and row("weather_switch", "Leader only w/o adaptation")["gain:fog"] is None
 
 
 def test_quick_eval_prints_markdown_and_writes_the_figure(quick_run):

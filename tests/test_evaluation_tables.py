@@ -18,8 +18,13 @@ from skyseg_edge.evaluation.matrix import (
     SINGLE_UAV_DEEPLAB,
     SINGLE_UAV_SEGFORMER,
     SKYSEG_L3F,
+    LN_FORMS_TABLE,
+    LN_OFF,
+    QUICK_TABLES,
+    SELECTOR_GRID_TABLE,
     TABLES,
     TOKEN_SCORE_TABLE,
+    WEATHER_SWITCH_TABLE,
     Row,
     SingleUavRun,
     SwarmRun,
@@ -28,7 +33,16 @@ from skyseg_edge.evaluation.matrix import (
 )
 from skyseg_edge.evaluation.report import HEADERS, git_commit, json_tables, markdown_table
 from skyseg_edge.evaluation.runs import InferenceLog, RunResult, leader_stream_key
-from skyseg_edge.evaluation.tables import MEAN, Claim, build_tables, claims, miou_columns
+from skyseg_edge.evaluation.tables import (
+    FINAL_GAIN,
+    MEAN,
+    RECOVERY,
+    Claim,
+    build_tables,
+    claims,
+    miou_columns,
+    recovery_frames,
+)
 from skyseg_edge.pipeline import SelectionConfig
 from skyseg_edge.selection import TOKEN_SCORES
 
@@ -78,7 +92,7 @@ def test_the_matrix_flies_each_configuration_once():
     rows = sum(len(table.rows) for table in TABLES)
     assert (rows, len(runs)) == (24, 16)
     streams = {leader_stream_key(run) for run in runs if isinstance(run, SwarmRun)}
-    assert streams == {(True, True), (True, False), (False, True)}
+    assert streams == {("channel", True), ("channel", False), ("off", True)}
 
 
 def test_tables_keys_and_rows_follow_the_paper():
@@ -213,3 +227,84 @@ def test_a_byzantine_follower_shares_valid_payloads_wrong_in_three_ways():
     assert all(byzantine_statistics(a)(measured[0]).fingerprint == "f" for a in ATTACKS)
     with pytest.raises(ValueError, match="extreme, sign-flip, stale"):
         byzantine_statistics("noise")
+
+
+def test_recovery_is_the_first_window_of_frames_at_half_the_final_gain():
+    """Final gain: the mean of the last 4 gains (4.0); the first 3-frame window whose mean reaches
+    2.0 starts at frame 4 (0, 2, 4), 1-based from the onset. A single frame at half (frame 5) or a
+    0-based count (3) is wrong."""
+    assert recovery_frames([0, 0, 0, 0, 2, 4, 4, 4, 4]) == 4
+    assert recovery_frames([3, 3, 3, 3]) == 1
+    assert recovery_frames([1, 0, -1, -2, -1, 0]) is None, "no final gain: nothing to recover"
+    with pytest.raises(ValueError, match="at least 4 frames"):
+        recovery_frames([1, 2, 3])
+
+
+def test_the_weather_switch_scores_only_frames_from_the_onset_and_finds_each_rows_recovery():
+    """Two clear frames (50% both ways), then fog: unadapted stays at 20%, adapted climbs to 40%;
+    the table's fog column averages the fog frames only, the adapted row's gain is 20 points and
+    its recovery frame the first window at 10."""
+    onset, fog_frames = 2, [0.20, 0.25, 0.30, 0.40, 0.40, 0.40, 0.40]
+    results = {"fog": {}}
+    for run in {row.run for row in WEATHER_SWITCH_TABLE.rows}:
+        result = RunResult(NUM_CLASSES)
+        fusion = PROBABILITY if run.followers else None
+        per_frame = [0.5, 0.5] + (fog_frames if run.adapt else [0.20] * len(fog_frames))
+        result.frame_confusions[fusion] = [confusion_with_miou(m) for m in per_frame]
+        results["fog"][run] = result
+    rows = build_tables((WEATHER_SWITCH_TABLE,), results, model_names=MODEL_NAMES, setup=CameraSetup(),
+                        log=InferenceLog(), onset=onset)["weather_switch"]
+    adapted, unadapted = rows[0], rows[1]
+    assert adapted["fog"] == pytest.approx(100 * np.mean(fog_frames), abs=0.2)
+    assert unadapted["fog"] == pytest.approx(20.0, abs=0.2)
+    assert adapted[f"{FINAL_GAIN}fog"] == pytest.approx(20.0, abs=0.2)
+    assert adapted[f"{RECOVERY}fog"] == 2  # windows from the onset: (0, 5, 10) -> 5, (5, 10, 20) -> 11.7
+    assert math.isnan(unadapted[f"{RECOVERY}fog"]) and math.isnan(unadapted[f"{FINAL_GAIN}fog"])
+    assert json_tables({"weather_switch": rows})["weather_switch"][0][f"{RECOVERY}fog"] == 2
+    assert HEADERS[f"{RECOVERY}fog"] == "Fog: frames to half the gain"
+
+
+def test_the_isolating_tables_vary_one_thing_each():
+    ln_runs = [row.run for row in LN_FORMS_TABLE.rows]
+    assert [(run.followers, run.ln_form) for run in ln_runs] == \
+        [(0, form) for form in (LN_OFF, "channel", "scalar", "scalar-norm")] + [(3, LN_OFF), (3, "channel")]
+    assert all(run.adapt for run in ln_runs), "the followers adapt in every row; only the leader's LN varies"
+    assert not SwarmRun(3, ln_form=LN_OFF).leader_adapts and SwarmRun(3).leader_adapts
+    assert [(row.run.followers, row.run.selection.selector) for row in SELECTOR_GRID_TABLE.rows] == \
+        [(f, s) for f in (1, 3) for s in ("attention", "random", "entropy", "oracle")]
+    assert [table.key for table in QUICK_TABLES] == [t.key for t in TABLES] + \
+        ["mechanisms", "ln_forms", "selector_grid", "weather_switch"]
+    assert {leader_stream_key(run) for run in ln_runs} == {(form, True) for form in (LN_OFF, "channel", "scalar",
+                                                                                       "scalar-norm")}
+
+
+def _eval_settings(*argv):
+    import argparse
+
+    from skyseg_edge.commands import eval as eval_command
+
+    parser = argparse.ArgumentParser()
+    eval_command.add_arguments(parser)
+    return eval_command.evaluation_settings(parser.parse_args(list(argv)))
+
+
+def test_the_protocols_are_the_papers_and_the_weather_switch_sets_in_after_a_quarter():
+    sdd, floodnet = _eval_settings(), _eval_settings("--protocol", "floodnet")
+    assert (sdd.camera, sdd.severity, floodnet.camera, floodnet.severity) == ("sdd", 5, "floodnet", 3)
+    assert _eval_settings("--protocol", "floodnet", "--severity", "5").severity == 5
+    switch = _eval_settings("--weather-switch")
+    assert (switch.frames, switch.onset) == (32, 8)
+    assert _eval_settings("--weather-switch", "--frames", "12", "--onset", "2").onset == 2
+    assert _eval_settings("--grid", "3x3", "--gradient").grid == (3, 3)
+    with pytest.raises(SystemExit, match="at least 4 frames after the onset"):
+        _eval_settings("--weather-switch", "--frames", "10", "--onset", "7")
+
+
+def test_the_evaluations_world_carries_the_onset_and_the_gradient(tmp_path):
+    from skyseg_edge.evaluation import EvaluationSettings
+    from skyseg_edge.world import Weather
+
+    settings = EvaluationSettings(frames=8, severity=3, onset=2, gradient=True, camera="floodnet", grid=(3, 3))
+    world = settings.world("fog", str(tmp_path))
+    assert world.weather == Weather("fog", 3, onset_scene=2, gradient=True)
+    assert (world.setup.leader_hw, world.setup.grid) == ((300, 400), (3, 3))

@@ -9,10 +9,19 @@ the source statistics (where the model was trained),
 
 which is the identity while the EMA equals the source statistics.
 
-Why per channel: the paper writes one scalar mean and variance over C x H x W. A scalar affine
-change of a token, a * x + b, is cancelled exactly by LayerNorm (which subtracts the token's mean
-and divides by its standard deviation), so the literal scalar form leaves the output unchanged.
-`form="scalar"` implements it anyway so that a test can show this; the default is per channel.
+Why per channel: the paper writes one scalar mean and variance over C x H x W, and two literal
+readings of that formula exist; both are implemented, and `skyseg-edge eval --ln-forms` measures
+all three (docs/evaluation.md).
+
+- `scalar`: re-standardise with the scalar statistics, then the usual LayerNorm. A scalar affine
+  change of a token, a * x + b, is cancelled exactly by LayerNorm (which subtracts the token's
+  mean and divides by its standard deviation), so this form leaves the output unchanged; a test
+  shows it.
+- `scalar-norm`: the LayerNorm normalises with the EMA scalar mean and variance in place of each
+  token's own, x_hat = (x - mu_ema) / sqrt(var_ema + eps), then its affine weight and bias. This
+  is no longer the trained LayerNorm even while the EMA equals the source statistics.
+
+The default is per channel (`channel`).
 """
 
 from __future__ import annotations
@@ -25,19 +34,21 @@ from torch.nn import functional as F
 
 from skyseg_edge.adapt.source_stats import DEFAULT_ALPHA, record_source_statistics, token_channel_stats
 from skyseg_edge.adapt.swap import replace_module
+from skyseg_edge.config import DEFAULT_LN_FORM, LN_FORMS
 
-LN_FORMS = ("channel", "scalar")
+#: Forms whose statistics are one scalar mean and variance over C x H x W per input.
+SCALAR_LN_FORMS = ("scalar", "scalar-norm")
 
 
 class AdaptiveLayerNorm(nn.LayerNorm):
     """A LayerNorm over the last dim whose input is re-standardised with EMA statistics.
 
     Same parameters and state-dict entries as the LayerNorm it replaces; the statistics are
-    non-persistent buffers of shape (C,) (or (1,) in the scalar form).
+    non-persistent buffers of shape (C,) (or (1,) in the scalar forms).
     """
 
     def __init__(self, layer_norm: nn.LayerNorm, source_mean: torch.Tensor, source_var: torch.Tensor,
-                 alpha: float = DEFAULT_ALPHA, form: str = "channel"):
+                 alpha: float = DEFAULT_ALPHA, form: str = DEFAULT_LN_FORM):
         if form not in LN_FORMS:
             raise ValueError(f"unknown LN adaptation form {form!r}; valid: {', '.join(LN_FORMS)}")
         if len(layer_norm.normalized_shape) != 1:
@@ -59,7 +70,7 @@ class AdaptiveLayerNorm(nn.LayerNorm):
 
     def batch_statistics(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """This input's statistics: per channel over tokens (C,), or one scalar (1,)."""
-        if self.form == "scalar":
+        if self.form in SCALAR_LN_FORMS:
             var, mean = torch.var_mean(x.float(), unbiased=False)
             return mean.reshape(1), var.reshape(1)
         mean, var = token_channel_stats(x)
@@ -75,6 +86,11 @@ class AdaptiveLayerNorm(nn.LayerNorm):
             mean, var = self.batch_statistics(x)
             self.running_mean.mul_(1.0 - self.alpha).add_(mean, alpha=self.alpha)
             self.running_var.mul_(1.0 - self.alpha).add_(var, alpha=self.alpha)
+            if self.form == "scalar-norm":
+                x_hat = (x - self.running_mean.to(x.dtype)) * torch.rsqrt(self.running_var + self.eps).to(x.dtype)
+                if self.weight is None:
+                    return x_hat
+                return x_hat * self.weight + self.bias
             scale = torch.sqrt((self.source_var + self.eps) / (self.running_var + self.eps))
             x = (x - self.running_mean.to(x.dtype)) * scale.to(x.dtype) + self.source_mean.to(x.dtype)
         return F.layer_norm(x, self.normalized_shape, self.weight, self.bias, self.eps)
@@ -96,11 +112,11 @@ class LnAdaptation:
 
 
 def adapt_layer_norms(model: nn.Module, source_stats: Mapping[str, torch.Tensor] | None,
-                      alpha: float = DEFAULT_ALPHA, form: str = "channel") -> LnAdaptation:
+                      alpha: float = DEFAULT_ALPHA, form: str = DEFAULT_LN_FORM) -> LnAdaptation:
     """Swap every nn.LayerNorm of `model` for an AdaptiveLayerNorm, in place.
 
     source_stats: "<name>.mean" / "<name>.var" per LayerNorm (see `record_ln_statistics`); the
-    scalar form reduces them to one mean and variance. Without source statistics adaptation is
+    scalar forms reduce them to one mean and variance. Without source statistics adaptation is
     impossible and this raises, naming the first layer that lacks them.
     """
     layers: dict[str, AdaptiveLayerNorm] = {}
@@ -111,7 +127,7 @@ def adapt_layer_norms(model: nn.Module, source_stats: Mapping[str, torch.Tensor]
         if source_stats is None or key_mean not in source_stats or key_var not in source_stats:
             raise ValueError(f"no source statistics for LayerNorm {name!r}: record them on training data first")
         mean, var = source_stats[key_mean], source_stats[key_var]
-        if form == "scalar":
+        if form in SCALAR_LN_FORMS:
             # The scalar statistics of the pooled per-channel ones: E[x] and E[x^2] - E[x]^2.
             scalar_mean = mean.mean()
             var = ((var + mean.square()).mean() - scalar_mean.square()).reshape(1)

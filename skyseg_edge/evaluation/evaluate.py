@@ -18,7 +18,7 @@ from skyseg_edge.evaluation.matrix import LEADER_ROLE, TABLES, Run, SingleUavRun
 from skyseg_edge.evaluation.runs import InferenceLog, RunResult, WeatherStream
 from skyseg_edge.models import Checkpoint, load_checkpoint
 from skyseg_edge.progress import Progress
-from skyseg_edge.world import WEATHERS, mission_world
+from skyseg_edge.world import WEATHERS, World, mission_world
 
 #: The paper's corruption severity for SDD-C ("SDD-C uses severity level 5").
 PAPER_SDD_SEVERITY = 5
@@ -31,7 +31,13 @@ class EvaluationError(ValueError):
 @dataclass(frozen=True)
 class EvaluationSettings:
     """What an evaluation flies over: `frames` scenes per weather (`clean` and corruptions, in
-    any order)."""
+    any order).
+
+    camera: "" (the data set's own), or one of `data.PAPER_CAMERAS`; grid: the selection grid.
+    onset: the frame from which a corrupted stream's weather sets in (clear before it: a swarm
+    flying into weather); gradient: the corruption thickens across each scene from west to east
+    (`world.Weather`).
+    """
 
     frames: int
     dataset: str = "synthetic"
@@ -40,10 +46,18 @@ class EvaluationSettings:
     severity: int = PAPER_SDD_SEVERITY
     seed: int = 0
     scene_cache: str = ""
+    camera: str = ""
+    grid: tuple[int, int] = (2, 2)
+    onset: int = 0
+    gradient: bool = False
 
     def mission(self, weather: str, scene_cache: str) -> MissionConfig:
         return MissionConfig(dataset=self.dataset, split=self.split, corruption=weather, severity=self.severity,
-                             seed=self.seed, scene_cache=scene_cache)
+                             seed=self.seed, scene_cache=scene_cache, camera=self.camera, grid=self.grid)
+
+    def world(self, weather: str, scene_cache: str) -> World:
+        """The world of one weather's stream (frame f shows scene f)."""
+        return mission_world(self.mission(weather, scene_cache), onset_scene=self.onset, gradient=self.gradient)
 
 
 @dataclass
@@ -94,8 +108,11 @@ def evaluate(settings: EvaluationSettings, checkpoints: Mapping[str, Checkpoint]
     elapsed_s: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="skyseg-eval-scenes-") as temporary:
         scene_cache = settings.scene_cache or temporary
-        worlds = {w: mission_world(settings.mission(w, scene_cache)) for w in settings.weathers}
+        worlds = {w: settings.world(w, scene_cache) for w in settings.weathers}
         first = next(iter(worlds.values()))
+        if settings.onset >= settings.frames:
+            raise EvaluationError(f"the weather sets in at frame {settings.onset}, after the last of the "
+                                  f"{settings.frames} frames")
         if settings.frames > len(first):
             raise EvaluationError(f"the {settings.split} split of {settings.dataset} has {len(first)} scenes, "
                                   f"fewer than the {settings.frames} frames asked for")

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from skyseg_edge.config import BN_AGGREGATIONS, PAPER_BN_AGGREGATION
+from skyseg_edge.config import BN_AGGREGATIONS, DEFAULT_LN_FORM, LN_FORMS, PAPER_BN_AGGREGATION
 from skyseg_edge.evaluation.byzantine import ATTACKS
 from skyseg_edge.pipeline import SelectionConfig
 from skyseg_edge.protocol import PAPER_WIRE, WIRES
@@ -28,6 +28,9 @@ SEGFORMER_ROLE = "follower-segformer"
 #: Fusion methods (`fusion.FUSION_METHODS`); the mission default is probability comparison.
 REPLACEMENT = "replacement"
 PROBABILITY = "probability"
+
+#: `SwarmRun.ln_form` of a leader that does not adapt while its followers do.
+LN_OFF = "off"
 
 #: The other two stage-weight settings of the paper's table "Impact of Weighting Factors".
 UNIFORM_STAGE_WEIGHTS = (0.25, 0.25, 0.25, 0.25)
@@ -51,6 +54,8 @@ class SwarmRun:
     unless a row says otherwise.
     share_statistics: the followers share their BN statistics with their peers (the paper's
     exchange); False: each adapts on its own statistics only.
+    ln_form: how the leader reads the paper's LN adaptation (`config.LN_FORMS`), or `LN_OFF`: the
+    leader does not adapt while its followers do (with `adapt`).
     """
 
     followers: int
@@ -62,6 +67,11 @@ class SwarmRun:
     byzantine: str = ""
     wire: str = PAPER_WIRE
     share_statistics: bool = True
+    ln_form: str = DEFAULT_LN_FORM
+
+    @property
+    def leader_adapts(self) -> bool:
+        return self.adapt and self.ln_form != LN_OFF
 
     @property
     def byzantine_id(self) -> int | None:
@@ -186,6 +196,42 @@ MECHANISMS_TABLE = Table("mechanisms", "Each adaptation mechanism isolated (L-3F
     Row("DeepLabv3+ (single UAV), no adaptation", SINGLE_UAV_DEEPLAB),
     Row("DeepLabv3+ (single UAV), BN adaptation", SingleUavRun(DEEPLAB_ROLE, adapt=True)),
 ))
+
+#: The readings of the paper's LN adaptation (not one of the six; `skyseg-edge eval --ln-forms`;
+#: `adapt.ln`): per channel (the default), the scalar re-standardisation, the LayerNorm normalising
+#: with the running scalar statistics, and none, each on the leader alone (the map LN adaptation
+#: makes); then L-3F with and without the leader's LN adaptation, its followers adapting their BN
+#: statistics in both. The default is chosen on the validation split.
+LN_FORMS_TABLE = Table("ln_forms", "Leader LN adaptation: each reading of the paper's formula", (
+    *(Row(f"Leader only, LN {form}{' (default)' if form == DEFAULT_LN_FORM else ''}",
+          SwarmRun(followers=0, ln_form=form)) for form in (LN_OFF, *LN_FORMS)),
+    Row("L-3F, LN off", SwarmRun(followers=3, ln_form=LN_OFF), PROBABILITY),
+    Row(f"L-3F, LN {DEFAULT_LN_FORM} (default)", SKYSEG_L3F, PROBABILITY),
+))
+
+#: The selectors where choice matters: at L-F and at L-3F, on the evaluation's grid (`--grid`;
+#: on a 3x3 or 4x4 grid three followers still leave most cells to the leader). Not one of the
+#: six; `skyseg-edge eval --selectors`.
+SELECTOR_GRID_SELECTORS = ("attention", "random", "entropy", "oracle")
+SELECTOR_GRID_TABLE = Table("selector_grid", "Patch selectors at L-F and L-3F on the evaluation's grid", tuple(
+    Row(f"{name.capitalize()}, L-{'' if followers == 1 else followers}F",
+        SwarmRun(followers=followers, selection=SelectionConfig(name)), PROBABILITY)
+    for followers in (1, 3) for name in SELECTOR_GRID_SELECTORS
+))
+
+#: Streams that fly from clear into weather at the evaluation's onset frame (not one of the six;
+#: `skyseg-edge eval --weather-switch`): with and without adaptation, scored after the onset,
+#: with the frames each adapted row needs to recover (`tables.recovery_frames`).
+WEATHER_SWITCH_TABLE = Table("weather_switch", "Flying into weather: mIoU after the onset, frames to recover", (
+    Row("SkySeg L-3F w/ adaptation", SKYSEG_L3F, PROBABILITY),
+    Row("SkySeg L-3F w/o adaptation", SwarmRun(followers=3, adapt=False), PROBABILITY),
+    Row("Leader only w/ adaptation", LEADER_ONLY),
+    Row("Leader only w/o adaptation", SwarmRun(followers=0, adapt=False)),
+))
+
+#: `eval --quick`, a smoke of every table on test data: the six and the ones that isolate a mechanism.
+QUICK_TABLES: tuple[Table, ...] = (*TABLES, MECHANISMS_TABLE, LN_FORMS_TABLE, SELECTOR_GRID_TABLE,
+                                   WEATHER_SWITCH_TABLE)
 
 #: One byzantine follower at L-3F: each attack under each defence, beside the honest runs (not
 #: one of the six; `skyseg-edge eval --byzantine`).

@@ -24,8 +24,10 @@ from skyseg_edge.evaluation.tables import (
     BN_REFUSED,
     DROP_FUSED,
     DROP_HONEST_FOLLOWERS,
+    FINAL_GAIN,
     HONEST_FOLLOWERS,
     MEAN,
+    RECOVERY,
     Claim,
     weather_columns,
 )
@@ -50,6 +52,8 @@ HEADERS = {
 }
 HEADERS.update({f"{HONEST_FOLLOWERS}{key}": f"Followers 1-2 {header.lower()}" for key, header in list(HEADERS.items())
                 if key in ("clean", "snow", "fog", "frost", MEAN)})
+HEADERS.update({f"{FINAL_GAIN}{key}": f"{HEADERS[key]}: final gain (points)" for key in ("snow", "fog", "frost")})
+HEADERS.update({f"{RECOVERY}{key}": f"{HEADERS[key]}: frames to half the gain" for key in ("snow", "fog", "frost")})
 BYTE_COLUMNS = ("fusion_data_bytes", "bnstats_data_bytes")
 #: Columns of counts: integers in JSON and Markdown.
 COUNT_COLUMNS = (BN_REFUSED,)
@@ -61,7 +65,7 @@ def _rounded(key: str, value):
         return None
     if key in BYTE_COLUMNS:
         return int(round(value)) if float(value).is_integer() else value
-    if key in COUNT_COLUMNS:
+    if key in COUNT_COLUMNS or key.startswith(RECOVERY):
         return int(value)
     if key == "tx2_latency_ms":
         return round(value, 3)
@@ -106,7 +110,7 @@ def _cell(key: str, value) -> str:
         return "-"
     if key in BYTE_COLUMNS:
         return f"{value:,.0f}"
-    if key in COUNT_COLUMNS:
+    if key in COUNT_COLUMNS or key.startswith(RECOVERY):
         return f"{int(value):,}"
     if key == "tx2_latency_ms":
         return f"{value:.{LATENCY_DECIMALS}f}"
@@ -137,9 +141,14 @@ def markdown(evaluation: Evaluation, tables: dict[str, list[dict]], found: list[
     settings = evaluation.settings
     columns = ", ".join(weather_columns(evaluation.results))
     frames = f"{settings.frames} frame{'' if settings.frames == 1 else 's'}"
+    grid = "x".join(str(n) for n in settings.grid)
     intro = (f"mIoU (%) on the {settings.split} split of {settings.dataset}, {frames} per weather "
              f"({columns}; severity {settings.severity}), fused {evaluation.setup.fused_hw[1]}x"
-             f"{evaluation.setup.fused_hw[0]} map against the ground truth.")
+             f"{evaluation.setup.fused_hw[0]} map against the ground truth; {grid} selection grid.")
+    if settings.onset:
+        intro += f" The corrupted streams fly clear until frame {settings.onset}, then into the weather."
+    if settings.gradient:
+        intro += " The weather thickens across each scene, from none at its west edge to full at its east."
     titles = {table.key: table.title for table in evaluation.tables}
     parts = [intro] + [markdown_table(titles[key], rows) for key, rows in tables.items()]
     if found:

@@ -9,8 +9,8 @@ the same:
   camera, box), so one `FrameCaptures` per frame serves every run.
 - The leader's forward pass: the leader's computation (capture, LN-adapted SegFormer, coarse map,
   attention maps) does not depend on the followers or on the selector, and its LN statistics
-  evolve the same way whoever consumes the result. One `LeaderStream` per (adaptation on/off,
-  attention maps computed or not) serves every run with that leader; each run then selects its own
+  evolve the same way whoever consumes the result. One `LeaderStream` per (LN form or no
+  adaptation, attention maps computed or not) serves every run with that leader; each run then selects its own
   cells from the shared forward pass (`pipeline.select_cells`). Runs whose selector does not read
   attention maps get a forward pass without them, as in `pipeline.leader_step`.
 - Fusion: replacement and probability comparison of one run differ only in the fuse step, so a
@@ -30,8 +30,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from skyseg_edge.config import DEFAULT_LN_FORM
 from skyseg_edge.evaluation.byzantine import byzantine_statistics
-from skyseg_edge.evaluation.matrix import LEADER_ROLE, Run, SingleUavRun, SwarmRun
+from skyseg_edge.evaluation.matrix import LEADER_ROLE, LN_OFF, Run, SingleUavRun, SwarmRun
 from skyseg_edge.fusion import FusedMap
 from skyseg_edge.metrics import confusion_matrix
 from skyseg_edge.models import Checkpoint
@@ -86,17 +87,19 @@ class FrameCaptures:
 class LeaderStream:
     """A leader model flown over the weather stream; one forward pass per frame for all its runs."""
 
-    def __init__(self, checkpoint: Checkpoint, *, adapt: bool, attention: bool):
-        self.leader = LeaderModel(copy.deepcopy(checkpoint), adapt=adapt)
+    def __init__(self, checkpoint: Checkpoint, *, ln_form: str, attention: bool):
+        """ln_form: one of `config.LN_FORMS`, or `LN_OFF` for a leader that does not adapt."""
+        adapt = ln_form != LN_OFF
+        self.leader = LeaderModel(copy.deepcopy(checkpoint), adapt=adapt, ln_form=ln_form if adapt else DEFAULT_LN_FORM)
         self.attention = attention
 
     def forward(self, image: np.ndarray, fused_hw: tuple[int, int]) -> LeaderForward:
         return leader_forward(self.leader, image, fused_hw=fused_hw, attention=self.attention)
 
 
-def leader_stream_key(run: SwarmRun) -> tuple[bool, bool]:
-    """(adaptation, attention maps): runs with the same key share a leader stream."""
-    return run.adapt, selector(run.selection.selector).uses_attention
+def leader_stream_key(run: SwarmRun) -> tuple[str, bool]:
+    """(the leader's LN form or `LN_OFF`, attention maps): runs with the same key share a leader stream."""
+    return (run.ln_form if run.leader_adapts else LN_OFF), selector(run.selection.selector).uses_attention
 
 
 def follower_team(checkpoint: Checkpoint, run: SwarmRun) -> FollowerTeam:
@@ -111,7 +114,8 @@ def follower_team(checkpoint: Checkpoint, run: SwarmRun) -> FollowerTeam:
 class RunResult:
     """A run's scores over the frames of one weather stream.
 
-    confusions: per fusion method (None for runs without refinements), summed over frames.
+    confusions: per fusion method (None for runs without refinements), summed over frames;
+    frame_confusions: the same per frame, in frame order.
     follower_confusions: per follower id, its refinements against the ground truth of their boxes.
     refinements: follower results received; fusion_data_bytes / bnstats_data_bytes: their data
     bytes summed (BN statistics counted once per peer they go to); bn_refused: peers' statistics
@@ -120,6 +124,7 @@ class RunResult:
 
     num_classes: int
     confusions: dict[str | None, np.ndarray] = field(default_factory=dict)
+    frame_confusions: dict[str | None, list[np.ndarray]] = field(default_factory=dict)
     follower_confusions: dict[int, np.ndarray] = field(default_factory=dict)
     frames: int = 0
     refinements: int = 0
@@ -129,10 +134,11 @@ class RunResult:
 
     def add(self, fusion: str | None, prediction: np.ndarray, ground_truth: np.ndarray) -> None:
         matrix = confusion_matrix(prediction, ground_truth, self.num_classes)
+        self.frame_confusions.setdefault(fusion, []).append(matrix)
         if fusion in self.confusions:
-            self.confusions[fusion] += matrix
+            self.confusions[fusion] = self.confusions[fusion] + matrix
         else:
-            self.confusions[fusion] = matrix
+            self.confusions[fusion] = matrix.copy()
 
     def add_follower(self, follower_id: int, labels: np.ndarray, ground_truth: np.ndarray) -> None:
         """One refinement, labels (h, w) resized to its box, against the box's ground truth."""
@@ -251,7 +257,7 @@ class WeatherStream:
         leader = checkpoints[LEADER_ROLE]
         num_classes = leader.num_classes
         grid = world.setup.grid
-        self.streams: dict[tuple[bool, bool], LeaderStream] = {}
+        self.streams: dict[tuple[str, bool], LeaderStream] = {}
         self.swarm_runners: dict[SwarmRun, SwarmRunner] = {}
         self.single_runners: dict[SingleUavRun, SingleUavRunner] = {}
         for run, fusions in runs.items():
@@ -260,7 +266,7 @@ class WeatherStream:
                 continue
             key = leader_stream_key(run)
             if key not in self.streams:
-                self.streams[key] = LeaderStream(leader, adapt=run.adapt, attention=key[1])
+                self.streams[key] = LeaderStream(leader, ln_form=key[0], attention=key[1])
             team = follower_team(checkpoints[run.follower_role], run) if run.followers else None
             self.swarm_runners[run] = SwarmRunner(run, fusions, team, grid=grid, seed=seed, num_classes=num_classes)
 

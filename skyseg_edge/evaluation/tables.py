@@ -30,6 +30,18 @@ DROP_HONEST_FOLLOWERS = "drop_followers"
 #: Byzantine table: peers' BN statistics the followers' BN gates refused, over the weathers run.
 BN_REFUSED = "bn_refused"
 
+#: Weather-switch table: per corrupted weather, the adapted row's gain over its unadapted twin at
+#: the stream's end, and the frames after the onset it needed to reach half of it
+#: (`recovery_frames`). Prefixes of a weather column.
+FINAL_GAIN = "gain:"
+RECOVERY = "recovery:"
+#: The final gain is the mean per-frame gain over this many last frames; `recovery_frames` reads
+#: the gain as a moving mean over this many frames (single frames differ by their scene).
+FINAL_GAIN_FRAMES = 4
+RECOVERY_WINDOW = 3
+#: Frames after the onset `recovery_frames` needs.
+RECOVERY_MIN_FRAMES = max(FINAL_GAIN_FRAMES, RECOVERY_WINDOW)
+
 #: The paper's deltas (SDD-C, Tables "Overall Performance" and "Comparison with and without
 #: Cross-Device TTA"), in mIoU points: SkySeg over the best single-UAV baseline on clean data
 #: (50.62 - 44.71) and on the corrupted mean (30.15 - 19.24), and with over without TTA on the
@@ -60,6 +72,52 @@ def _with_mean(values: dict[str, float], columns: list[str]) -> dict[str, float]
     return values
 
 
+def frame_mious(result: RunResult, fusion: str | None, first_frame: int = 0) -> list[float]:
+    """Percent mIoU of each frame from `first_frame` on."""
+    return [100.0 * mean_iou(matrix) for matrix in result.frame_confusions[fusion][first_frame:]]
+
+
+def recovery_frames(gains: list[float]) -> int | None:
+    """Frames after a weather's onset until adaptation recovers: the first n (1-based) at which
+    the mean of gains n .. n + RECOVERY_WINDOW - 1 reaches half the final gain (the mean of the
+    last FINAL_GAIN_FRAMES). gains: per frame from the onset on, adapted minus unadapted mIoU
+    points. None when the final gain is not positive (adaptation recovers nothing)."""
+    if len(gains) < RECOVERY_MIN_FRAMES:
+        raise ValueError(f"recovery needs at least {RECOVERY_MIN_FRAMES} frames after the onset, got {len(gains)}")
+    final = sum(gains[-FINAL_GAIN_FRAMES:]) / FINAL_GAIN_FRAMES
+    if final <= 0:
+        return None
+    for n in range(1, len(gains) - RECOVERY_WINDOW + 2):
+        if sum(gains[n - 1:n - 1 + RECOVERY_WINDOW]) / RECOVERY_WINDOW >= final / 2:
+            return n
+    return None
+
+
+def _weather_switch_columns(row: Row, results: Results, onset: int) -> dict[str, float]:
+    """mIoU per weather over the frames from the onset on; for an adapted row, its final gain
+    over its unadapted twin and `recovery_frames` per corrupted weather (NaN for the others, and
+    for streams with fewer than RECOVERY_MIN_FRAMES after the onset)."""
+    columns = weather_columns(results)
+    values = {}
+    for w in columns:
+        first = 0 if w == CLEAN else onset
+        values[w] = 100.0 * mean_iou(sum(results[w][row.run].frame_confusions[row.fusion][first:]))
+    values = _with_mean(values, columns)
+    twin = dataclasses.replace(row.run, adapt=False)
+    for w in columns:
+        if w == CLEAN:
+            continue
+        if row.run.adapt and twin in results[w]:
+            gains = [a - b for a, b in zip(frame_mious(results[w][row.run], row.fusion, onset),
+                                           frame_mious(results[w][twin], row.fusion, onset))]
+            values[f"{FINAL_GAIN}{w}"] = sum(gains[-FINAL_GAIN_FRAMES:]) / FINAL_GAIN_FRAMES
+            recovered = recovery_frames(gains) if len(gains) >= RECOVERY_MIN_FRAMES else None
+            values[f"{RECOVERY}{w}"] = math.nan if recovered is None else float(recovered)
+        else:
+            values[f"{FINAL_GAIN}{w}"] = values[f"{RECOVERY}{w}"] = math.nan
+    return values
+
+
 def honest_followers_columns(row: Row, results: Results) -> dict[str, float]:
     """Percent mIoU per weather (then the corrupted mean) of followers 1..n-1 of a byzantine-table
     row, on their own boxes: all but the follower that is faulty in the attacked runs."""
@@ -83,10 +141,14 @@ def _byzantine_columns(row: Row, results: Results) -> dict[str, float]:
 
 
 def build_table(table: Table, results: Results, *, model_names: Mapping[str, str], setup: CameraSetup,
-                log: InferenceLog) -> list[dict]:
-    """The rows of one table: method, the mIoU columns, and the table's own columns."""
+                log: InferenceLog, onset: int = 0) -> list[dict]:
+    """The rows of one table: method, the mIoU columns, and the table's own columns (onset: the
+    frame the corrupted streams' weather set in)."""
     rows = []
     for row in table.rows:
+        if table.key == "weather_switch":
+            rows.append({"method": row.method, **_weather_switch_columns(row, results, onset)})
+            continue
         values: dict = {"method": row.method, **miou_columns(row, results)}
         if table.key == "overall":
             values["tx2_latency_ms"] = method_latency_ms(row.run, model_names=model_names, setup=setup, log=log)
