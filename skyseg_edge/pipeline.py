@@ -101,15 +101,18 @@ def _finish(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def probabilities_and_labels(logits: torch.Tensor, out_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def probabilities_and_labels(logits: torch.Tensor, out_hw: tuple[int, int], *,
+                             temperature: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Logits (1, C, h, w) -> labels int16 (H, W) and their probability float32 (H, W) at out_hw.
 
-    The logits are bilinearly upsampled, then soft-maxed; the probability of the arg-max label
-    is 1 / sum_c exp(l_c - l_max), which spares a full soft-max of the upsampled map.
+    The logits are bilinearly upsampled, then soft-maxed at the checkpoint's `temperature` T;
+    the probability of the arg-max label is 1 / sum_c exp((l_c - l_max) / T), which spares a full
+    soft-max of the upsampled map. T does not change the labels.
     """
     upsampled = F.interpolate(logits.float(), size=out_hw, mode="bilinear", align_corners=False)[0]
     top, labels = upsampled.max(dim=0)
-    denominator = torch.exp(upsampled - top.unsqueeze(0)).sum(dim=0)
+    shifted = upsampled - top.unsqueeze(0)
+    denominator = torch.exp(shifted if temperature == 1.0 else shifted / temperature).sum(dim=0)
     return labels.to(torch.int16).cpu().numpy(), (1.0 / denominator).cpu().numpy().astype(np.float32)
 
 
@@ -178,7 +181,8 @@ def leader_forward(leader: LeaderModel, image: np.ndarray, *, fused_hw: tuple[in
     _finish(leader.device)
     inference_wall_ms = _elapsed_ms(start)
     start = time.perf_counter()
-    coarse_labels, coarse_probabilities = probabilities_and_labels(output.logits, fused_hw)
+    coarse_labels, coarse_probabilities = probabilities_and_labels(output.logits, fused_hw,
+                                                                   temperature=leader.checkpoint.temperature)
     output = _on_cpu(output)  # for the selectors (numpy); no copy when it is there already
     return LeaderForward(output, coarse_labels, coarse_probabilities, inference_wall_ms, _elapsed_ms(start))
 
@@ -293,7 +297,8 @@ def follower_step(follower: FollowerModel, image: np.ndarray, *, peers: Sequence
     _finish(follower.device)
     timings["follower_inference_ms"] = _elapsed_ms(start)
     start = time.perf_counter()
-    labels, probabilities = probabilities_and_labels(output.logits, image.shape[:2])
+    labels, probabilities = probabilities_and_labels(output.logits, image.shape[:2],
+                                                     temperature=follower.checkpoint.temperature)
     statistics = follower.bn.local_statistics() if follower.bn is not None else None
     timings["follower_postprocess_ms"] = _elapsed_ms(start)
     return FollowerOutput(labels, probabilities, statistics, timings)

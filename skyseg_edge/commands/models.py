@@ -13,9 +13,16 @@ they are, the class names of the config's id2label, and the LayerNorm source sta
 adaptation starts from, taken over the first --stats-views views of a stated data set split
 (--dataset, --split, --views leader|follower: the camera of the role that flies it).
 
+`skyseg-edge models calibrate WEIGHTS --views leader|follower --output FILE` fits the checkpoint's
+confidence temperature on the validation split (`training.calibration`: the temperature of least
+negative log-likelihood on the first --scenes scenes' views of the role that flies it) and writes
+the checkpoint with it; probability fusion then compares calibrated confidences. The weights and
+statistics stay as they are.
+
 Examples:
   skyseg-edge models --runs 7
   skyseg-edge models import ~/models/segformer-b1-sdd --output sdd-leader.pt --dataset sdd:~/data/sdd
+  skyseg-edge models calibrate skyseg_edge/weights/leader-segformer-b1.pt --views leader --output leader.pt
 """
 
 from __future__ import annotations
@@ -47,6 +54,13 @@ IMPORT_DESCRIPTION = (
     "checkpoint: its weights, the class names of its id2label, and the LayerNorm source statistics over the "
     "first --stats-views views of --dataset's --split, seen by the --views camera. Nothing is downloaded."
 )
+CALIBRATE_DESCRIPTION = (
+    "Fit a checkpoint's confidence temperature on validation views of the role that flies it (clean, unadapted: "
+    "the temperature of least negative log-likelihood) and write the checkpoint with it. Never on the test split."
+)
+#: `models calibrate --scenes` default (`training.calibration.DEFAULT_CALIBRATION_SCENES`; kept
+#: here so --help stays torch-free).
+DEFAULT_CALIBRATION_SCENES = 16
 #: Smallest side the models accept (`models.base.MIN_INPUT_SIDE`; kept here so --help stays torch-free).
 MIN_SIDE = 32
 
@@ -78,6 +92,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          help="its split (default: %(default)s)")
     imports.add_argument("--views", default="leader", choices=("leader", "follower"),
                          help="whose camera sees them: the role that will fly the checkpoint (default: %(default)s)")
+    calibrates = actions.add_parser("calibrate", help="fit a checkpoint's confidence temperature on the validation "
+                                    "split", description=CALIBRATE_DESCRIPTION)
+    calibrates.add_argument("weights", metavar="WEIGHTS", help="the checkpoint to calibrate")
+    calibrates.add_argument("--output", metavar="FILE", required=True, help="the calibrated checkpoint to write")
+    calibrates.add_argument("--views", required=True, choices=("leader", "follower"),
+                            help="whose camera sees the calibration views: the role that flies the checkpoint")
+    calibrates.add_argument("--dataset", default="synthetic", help=f"{DATASET_HELP} (default: %(default)s)")
+    calibrates.add_argument("--split", default="val", choices=("train", "val"),
+                            help="the split the temperature is fitted on (default: %(default)s; never test)")
+    calibrates.add_argument("--scenes", type=positive_int, default=DEFAULT_CALIBRATION_SCENES,
+                            help="the split's first scenes whose views calibrate (default: %(default)s)")
+    calibrates.add_argument("--threads", type=positive_int, default=DEFAULT_THREADS,
+                            help=f"{THREADS_HELP} (default {DEFAULT_THREADS})")
     imports.add_argument("--stats-views", type=positive_int, default=DEFAULT_STATS_VIEWS,
                          help="views the statistics are averaged over, the split's first (default: %(default)s, "
                               "as training)")
@@ -142,9 +169,38 @@ def run_import(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_calibrate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from skyseg_edge.data import DatasetError, open_dataset
+    from skyseg_edge.emulation import set_compute_threads
+    from skyseg_edge.training.calibration import calibrate_checkpoint
+
+    weights, output = Path(args.weights).expanduser(), Path(args.output).expanduser()
+    if not weights.is_file():
+        raise UsageError("WEIGHTS", f"no checkpoint at {weights}")
+    if output.is_dir():
+        raise UsageError("--output", f"{output} is a folder; name the checkpoint file")
+    try:
+        open_dataset(args.dataset, args.split)
+    except DatasetError as error:
+        raise UsageError("--dataset", str(error)) from None
+    set_compute_threads(args.threads)
+    try:
+        found = calibrate_checkpoint(weights, output, kind=args.views, dataset=args.dataset, split=args.split,
+                                     scenes=args.scenes)
+    except (DatasetError, ValueError) as error:
+        raise UsageError("WEIGHTS", str(error)) from None
+    print(f"wrote {output}: temperature {found.temperature:.3f} over {found.views} {args.views} views "
+          f"({found.pixels:,} pixels) of the {args.split} split; NLL {found.nll_before:.4f} -> {found.nll_after:.4f} nats")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     if args.action == "import":
         return run_import(args)
+    if args.action == "calibrate":
+        return run_calibrate(args)
     from skyseg_edge.emulation import set_compute_threads
     from skyseg_edge.models import MODEL_NAMES, describe
 

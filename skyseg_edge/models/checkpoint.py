@@ -10,6 +10,9 @@ A checkpoint file is one `torch.save` dict of plain python values and tensors (i
     training        dict of plain values: how the weights were trained (data, epochs, ...)
     state_dict      the model's state dict, floating-point tensors as fp16, contiguous
     norm_stats      dict[str, fp32 tensor]: source statistics for test-time adaptation
+    temperature     float > 0, optional (1.0 when absent): the confidence temperature the
+                    probabilities are taken at, softmax(logits / temperature), fitted on the
+                    validation split by `skyseg-edge models calibrate` (`training.calibration`)
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ class Checkpoint:
     class_names: tuple[str, ...]
     training: dict[str, Any] = field(default_factory=dict)
     norm_stats: dict[str, Tensor] = field(default_factory=dict)
+    temperature: float = 1.0
 
 
 def save_checkpoint(
@@ -50,8 +54,10 @@ def save_checkpoint(
     class_names: Sequence[str],
     training: dict[str, Any] | None = None,
     norm_stats: dict[str, Tensor] | None = None,
+    temperature: float = 1.0,
 ) -> None:
     """Write `model` (a model of `create`) as an fp16 checkpoint; the file appears atomically."""
+    _check_temperature(temperature, "the temperature")
     class_names = list(class_names)
     if len(class_names) != model.num_classes or not all(isinstance(name, str) for name in class_names):
         raise ValueError(
@@ -71,6 +77,7 @@ def save_checkpoint(
         "training": training,
         "state_dict": {name: _fp16(tensor) for name, tensor in model.state_dict().items()},
         "norm_stats": {name: stat.detach().to("cpu", torch.float32).contiguous() for name, stat in norm_stats.items()},
+        "temperature": float(temperature),
     }
     with atomic_path(path) as partial:
         torch.save(payload, partial)
@@ -137,6 +144,7 @@ def load_checkpoint(
         class_names=tuple(payload["class_names"]),
         training=payload["training"],
         norm_stats=payload["norm_stats"],
+        temperature=float(payload.get("temperature", 1.0)),
     )
 
 
@@ -173,6 +181,15 @@ def _check_payload(payload: object, path: Path) -> None:
         raise ValueError(
             f"checkpoint {path} names {len(payload['class_names'])} classes but has {payload['num_classes']}"
         )
+    try:
+        _check_temperature(payload.get("temperature", 1.0), f"checkpoint {path}: its temperature")
+    except TypeError as error:
+        raise ValueError(str(error)) from None
+
+
+def _check_temperature(value: object, what: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < float("inf"):
+        raise TypeError(f"{what} must be a positive finite number, got {value!r}")
 
 
 def _check_plain(value: object, where: str) -> None:
