@@ -28,7 +28,7 @@ STDOUT = "-"
 #: What `--threads N` means in every command (`emulation.set_compute_threads` applies it).
 THREADS_HELP = "compute threads of this process: torch's and OpenCV's"
 #: What `--dataset SPEC` takes in every command (`data.open_dataset` parses it).
-DATASET_HELP = "synthetic[:SEED[:N]], sdd:PATH or floodnet:PATH"
+DATASET_HELP = "synthetic[:SEED[:N]], districts[:SEED[:N]], sdd:PATH or floodnet:PATH"
 #: `--log-level` values, most verbose first; `-v` is `--log-level debug`.
 LOG_LEVELS = ("debug", "info", "warning", "error")
 DEFAULT_LOG_LEVEL = "warning"

@@ -43,7 +43,7 @@ BAD_VALUES = [
     (["leader", "--out", "{file}"], "--out", "is not a folder"),
     (["follower", "--id", "1", "--zenoh-config", "{given}/missing.json5"], "--zenoh-config", "no file"),
     (["leader", "--zenoh-config", "{given}"], "--zenoh-config", "it is a folder"),
-    (["swarm", "--dataset", "bogus"], "--dataset", "expected synthetic[:SEED[:N]], sdd:PATH or floodnet:PATH"),
+    (["swarm", "--dataset", "bogus"], "--dataset", "expected synthetic[:SEED[:N]], districts[:SEED[:N]], sdd:PATH or floodnet:PATH"),
     (["leader", "--dataset", "sdd:{given}/missing"], "--dataset", "not a Semantic Drone Dataset folder"),
     (["follower", "--id", "1", "--dataset", "synthetic:x"], "--dataset", "non-negative integers"),
     (["swarm", "--dataset", "synthetic:0:2", "--frames", "3"], "--frames", "has 2 scenes"),

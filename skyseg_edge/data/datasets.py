@@ -4,6 +4,8 @@
 - `synthetic`, `synthetic:SEED` or `synthetic:SEED:N`: generated scenes of family SEED (default
   0); each split uses its own range of scene indices (`SYNTHETIC_SPLITS`), N scenes (default:
   train 2000, val 100, test 100);
+- `districts`, `districts:SEED`, `districts:SEED:N`: the same, in the world of districts
+  (`data.districts`: built quarters beside fields, forest and water);
 - `sdd:PATH`: the Semantic Drone Dataset in either layout: Kaggle's (`original_images/*.jpg`,
   `label_images_semantic/*.png` of class indices; `SDD_CLASSES`) or the original release's
   (`training_set/images/*.jpg`, RGB label maps `training_set/gt/semantic/label_images/*.png`, the
@@ -55,6 +57,9 @@ SYNTHETIC_SPLITS = {
     "test": SyntheticSplit(2_000_000, 100),
 }
 DEFAULT_SYNTHETIC_SEED = 0
+#: The spec that names each generated world (`scenes.WORLDS`): `synthetic` the suburban one the
+#: shipped checkpoints were trained on, `districts` scenes made of districts (`data.districts`).
+SYNTHETIC_SPEC_OF_WORLD = {"suburban": "synthetic", "districts": "districts"}
 
 #: The real data sets carry no geo-reference; scenes get a nominal one. SDD: Graz, Austria, about
 #: 1 cm/px (6000x4000 images from 5-30 m). FloodNet: Houston, Texas, 1.5 cm/px (its paper).
@@ -110,16 +115,18 @@ class Dataset(Sequence):
 
 
 class SyntheticDataset(Dataset):
-    """Generated scenes `generate_scene(seed, first_index + i)`."""
+    """Generated scenes `generate_scene(seed, first_index + i, world=world)`."""
 
-    def __init__(self, seed: int, split: str, length: int | None = None, size_hw=DEFAULT_SCENE_HW):
+    def __init__(self, seed: int, split: str, length: int | None = None, size_hw=DEFAULT_SCENE_HW, *,
+                 world: str = "suburban"):
         spec = SYNTHETIC_SPLITS[split]
         length = spec.default_length if length is None else length
         if not 0 <= length <= INDICES_PER_SPLIT:
             raise DatasetError(f"synthetic split length must be in 0..{INDICES_PER_SPLIT}, got {length}")
         self.seed, self.split, self.first_index, self.length = seed, split, spec.first_index, length
         self.size_hw = size_hw
-        self.name = f"synthetic:{seed}"
+        self.world = world
+        self.name = f"{SYNTHETIC_SPEC_OF_WORLD[world]}:{seed}"
         self.class_names = FLOODNET_CLASSES
         self.camera = CameraSetup()
         self.skipped = []
@@ -132,7 +139,7 @@ class SyntheticDataset(Dataset):
         return self.first_index + self._index(i)
 
     def _load(self, i: int) -> Scene:
-        return generate_scene(self.seed, self.first_index + i, self.size_hw)
+        return generate_scene(self.seed, self.first_index + i, self.size_hw, world=self.world)
 
 
 @dataclass(frozen=True)
@@ -440,15 +447,16 @@ def open_floodnet(path: Path, split: str) -> FolderDataset:
     )
 
 
-def _synthetic_from_spec(rest: str, split: str) -> SyntheticDataset:
+def _synthetic_from_spec(kind: str, rest: str, split: str) -> SyntheticDataset:
     parts = rest.split(":") if rest else []
     if len(parts) > 2 or not all(p.isdigit() for p in parts):
         raise DatasetError(
-            f"synthetic spec must be synthetic[:SEED[:N]] with non-negative integers, got 'synthetic:{rest}'"
+            f"{kind} spec must be {kind}[:SEED[:N]] with non-negative integers, got '{kind}:{rest}'"
         )
     seed = int(parts[0]) if parts else DEFAULT_SYNTHETIC_SEED
     length = int(parts[1]) if len(parts) == 2 else None
-    return SyntheticDataset(seed, split, length)
+    world = next(world for world, spec in SYNTHETIC_SPEC_OF_WORLD.items() if spec == kind)
+    return SyntheticDataset(seed, split, length, world=world)
 
 
 def open_dataset(spec: str, split: str) -> Dataset:
@@ -456,11 +464,12 @@ def open_dataset(spec: str, split: str) -> Dataset:
     if split not in SPLITS:
         raise DatasetError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
     kind, _, rest = spec.partition(":")
-    if kind == "synthetic":
-        return _synthetic_from_spec(rest, split)
+    if kind in SYNTHETIC_SPEC_OF_WORLD.values():
+        return _synthetic_from_spec(kind, rest, split)
     if kind in ("sdd", "floodnet") and rest:
         path = Path(rest).expanduser()
         return open_sdd(path, split) if kind == "sdd" else open_floodnet(path, split)
     raise DatasetError(
-        f"unknown data set spec {spec!r}; expected synthetic[:SEED[:N]], sdd:PATH or floodnet:PATH"
+        f"unknown data set spec {spec!r}; expected synthetic[:SEED[:N]], districts[:SEED[:N]], sdd:PATH or "
+        "floodnet:PATH"
     )

@@ -314,11 +314,16 @@ def add_roads(
     for road in layout.roads:
         occ.take_line(road)
     if sidewalks:
-        verge_px = rng.uniform(*VERGE_WIDTH_M) / gsd_m
-        walk_px = SIDEWALK_WIDTH_M / gsd_m
-        for road in layout.roads:
-            if not road.main:
-                layout.sidewalks.extend(_parallels(road, road.width_px / 2 + verge_px + walk_px / 2, walk_px))
+        add_sidewalks(rng, layout, gsd_m)
+
+
+def add_sidewalks(rng, layout: Layout, gsd_m: float) -> None:
+    """A sidewalk on both sides of every street (not main roads), beyond a verge."""
+    verge_px = rng.uniform(*VERGE_WIDTH_M) / gsd_m
+    walk_px = SIDEWALK_WIDTH_M / gsd_m
+    for road in layout.roads:
+        if not road.main:
+            layout.sidewalks.extend(_parallels(road, road.width_px / 2 + verge_px + walk_px / 2, walk_px))
 
 
 def _parallels(road: Road, offset_px: float, width_px: float) -> list[Road]:

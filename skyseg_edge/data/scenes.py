@@ -5,6 +5,7 @@ the same image and labels, so scenes never need to be shipped. A scene is a nadi
 suburban or rural place around Houston, some of it under flood water: textured ground, farm
 fields, a river and ponds, roads and a street grid, houses with gable or hip roofs, commercial
 buildings with parking lots, pools, trees and cars, with the shadows of all of them.
+`world="districts"` builds the scene from districts of distinct kind instead (`data.districts`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 from skyseg_edge.data import layout as lay
 from skyseg_edge.data import painting as paint
 from skyseg_edge.data.classes import FLOODNET_CLASSES
+from skyseg_edge.data.districts import build_district_layout, flooded_depth
 from skyseg_edge.data.geo import GeoReference
 from skyseg_edge.data.noise import fractal_noise
 
@@ -180,23 +182,41 @@ def flood_depth(rng: np.random.Generator, layout: lay.Layout, style: SceneStyle,
     return np.clip((level - terrain) / FLOOD_DEPTH_RAMP, 0.0, 1.0).astype(np.float32)
 
 
-def generate_scene(seed: int, index: int, size_hw: tuple[int, int] = DEFAULT_SCENE_HW) -> Scene:
-    """Scene `index` of family `seed`: `size_hw` pixels at `SCENE_GSD_M` metres per pixel."""
+#: The scene families (`generate_scene(world=...)`): `suburban`, one density over the whole
+#: scene (the shipped checkpoints' world), and `districts` (`data.districts`).
+WORLDS = ("suburban", "districts")
+
+
+def generate_scene(seed: int, index: int, size_hw: tuple[int, int] = DEFAULT_SCENE_HW, *,
+                   world: str = "suburban") -> Scene:
+    """Scene `index` of family `seed` in `world` (`WORLDS`): `size_hw` pixels at `SCENE_GSD_M`
+    metres per pixel."""
+    if world not in WORLDS:
+        raise ValueError(f"unknown world {world!r}; valid: {', '.join(WORLDS)}")
     rng = scene_rng(seed, index)
     hw = (int(size_hw[0]), int(size_hw[1]))
     if min(hw) < 64:
         raise ValueError(f"size_hw must be at least 64x64, got {hw}")
     gsd = SCENE_GSD_M
-    style = sample_style(rng)
+    if world == "suburban":
+        style = sample_style(rng)
+        soil_share = style.soil_share
+    else:
+        soil_share = float(rng.uniform(0.04, 0.18))
     palette = sample_palette(rng)
     geo = GeoReference(float(rng.uniform(*ORIGIN_LAT_DEG)), float(rng.uniform(*ORIGIN_LON_DEG)), gsd)
-    layout = build_layout(rng, hw, style, gsd)
-    depth = flood_depth(rng, layout, style, gsd)
+    if world == "suburban":
+        layout = build_layout(rng, hw, style, gsd)
+        depth = flood_depth(rng, layout, style, gsd)
+    else:
+        greens = [lay.vary_color(rng, g, 0.15) for g in TREE_GREENS]
+        layout, districts = build_district_layout(rng, hw, gsd, greens)
+        depth = flooded_depth(districts, hw)
     flooded = depth > 0
     fields = paint.make_fields(rng, hw, gsd)
     soil = _top_share(
         fields.patches * 0.3 + fractal_noise(rng, hw, (30 / gsd, 12 / gsd), (1.0, 0.5), work_scale=8),
-        style.soil_share,
+        soil_share,
     )
 
     canvas = paint.Canvas(hw)
@@ -213,4 +233,5 @@ def generate_scene(seed: int, index: int, size_hw: tuple[int, int] = DEFAULT_SCE
     image = paint.shaded(image, canvas, palette)
     paint.flood_labels(canvas.labels, flooded)
     image = paint.camera_response(image, palette, fields)
-    return Scene(image, canvas.labels, FLOODNET_CLASSES, geo, f"synthetic-s{seed}-{index:07d}")
+    family = "synthetic" if world == "suburban" else world
+    return Scene(image, canvas.labels, FLOODNET_CLASSES, geo, f"{family}-s{seed}-{index:07d}")
