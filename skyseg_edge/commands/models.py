@@ -135,19 +135,15 @@ def format_table(rows: list[dict], size_hw: tuple[int, int], threads: int) -> st
     return "\n".join([title, render(header), *(render(line) for line in lines)])
 
 
-def run_import(args: argparse.Namespace) -> int:
-    import shlex
-    import sys
+def _prepared(args: argparse.Namespace):
+    """The checks `import` and `calibrate` share: --output names a file, --dataset's --split
+    opens; then the compute threads are set. Returns the --output path."""
     from pathlib import Path
 
     from skyseg_edge.data import DatasetError, open_dataset
     from skyseg_edge.emulation import set_compute_threads
-    from skyseg_edge.models.pretrained import PretrainedError
-    from skyseg_edge.training.imports import import_hf_segformer
 
-    hf_dir, output = Path(args.hf_dir).expanduser(), Path(args.output).expanduser()
-    if not hf_dir.is_dir():
-        raise UsageError("HF_DIR", f"{hf_dir} is not a folder")
+    output = Path(args.output).expanduser()
     if output.is_dir():
         raise UsageError("--output", f"{output} is a folder; name the checkpoint file")
     try:
@@ -155,6 +151,22 @@ def run_import(args: argparse.Namespace) -> int:
     except DatasetError as error:
         raise UsageError("--dataset", str(error)) from None
     set_compute_threads(args.threads)
+    return output
+
+
+def run_import(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from skyseg_edge.data import DatasetError
+    from skyseg_edge.models.pretrained import PretrainedError
+    from skyseg_edge.training.imports import import_hf_segformer
+
+    hf_dir = Path(args.hf_dir).expanduser()
+    if not hf_dir.is_dir():
+        raise UsageError("HF_DIR", f"{hf_dir} is not a folder")
+    output = _prepared(args)
     command = "skyseg-edge " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     try:
         record = import_hf_segformer(hf_dir, output, dataset=args.dataset, split=args.split, views=args.views,
@@ -172,20 +184,13 @@ def run_import(args: argparse.Namespace) -> int:
 def run_calibrate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from skyseg_edge.data import DatasetError, open_dataset
-    from skyseg_edge.emulation import set_compute_threads
+    from skyseg_edge.data import DatasetError
     from skyseg_edge.training.calibration import calibrate_checkpoint
 
-    weights, output = Path(args.weights).expanduser(), Path(args.output).expanduser()
+    weights = Path(args.weights).expanduser()
     if not weights.is_file():
         raise UsageError("WEIGHTS", f"no checkpoint at {weights}")
-    if output.is_dir():
-        raise UsageError("--output", f"{output} is a folder; name the checkpoint file")
-    try:
-        open_dataset(args.dataset, args.split)
-    except DatasetError as error:
-        raise UsageError("--dataset", str(error)) from None
-    set_compute_threads(args.threads)
+    output = _prepared(args)
     try:
         found = calibrate_checkpoint(weights, output, kind=args.views, dataset=args.dataset, split=args.split,
                                      scenes=args.scenes)

@@ -8,7 +8,7 @@ water; SDD's campus views alternate built quarters, lawns and car parks. This mo
 a scene into a few districts of distinct kind and builds each with the suburban generator's
 parts, restricted to it:
 
-- `residential`: a dense street grid of houses (one in three with a pool), parked and driving cars;
+- `residential`: a dense street grid of houses (a third of the lots given a pool where it fits), parked and driving cars;
 - `commercial`: flat-roofed buildings with full car parks, served by the main roads;
 - `flooded`: a residential district under flood water (flooded buildings and roads);
 - `fields`: farm fields on open ground; `forest`: closed tree cover; `water`: a lake.
@@ -31,7 +31,7 @@ DISTRICT_KINDS = ("residential", "commercial", "flooded", "fields", "forest", "w
 DISTRICT_WEIGHTS = (0.28, 0.12, 0.16, 0.18, 0.16, 0.10)
 BUILT_KINDS = ("residential", "commercial", "flooded")
 OPEN_KINDS = ("fields", "forest", "water")
-#: Districts per scene (inclusive): a 720 m x 480 m scene holds districts of about 170-290 m.
+#: Districts per scene (inclusive): a 720 m x 480 m scene holds districts of about 220-290 m a side.
 DISTRICTS_PER_SCENE = (4, 7)
 #: Boundary wobble: the Voronoi distances are warped by noise of this amplitude (share of the
 #: scene's diagonal), so districts are not straight-edged polygons.
