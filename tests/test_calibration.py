@@ -64,7 +64,7 @@ def test_a_checkpoint_carries_its_temperature_and_an_old_one_reads_as_one(tmp_pa
     torch.save(payload, tmp_path / "old.pt")
     assert load_checkpoint(tmp_path / "old.pt").temperature == 1.0
     for bad in (0.0, -1.0, float("nan"), float("inf")):
-        with pytest.raises(TypeError, match="positive finite number"):
+        with pytest.raises(ValueError, match="the temperature must be a positive finite number"):
             save_checkpoint(tmp_path / "bad.pt", model, class_names=FLOODNET_CLASSES, temperature=bad)
         payload["temperature"] = bad
         torch.save(payload, tmp_path / "bad.pt")

@@ -181,15 +181,13 @@ def _check_payload(payload: object, path: Path) -> None:
         raise ValueError(
             f"checkpoint {path} names {len(payload['class_names'])} classes but has {payload['num_classes']}"
         )
-    try:
-        _check_temperature(payload.get("temperature", 1.0), f"checkpoint {path}: its temperature")
-    except TypeError as error:
-        raise ValueError(str(error)) from None
+    _check_temperature(payload.get("temperature", 1.0), f"checkpoint {path}: its temperature")
 
 
 def _check_temperature(value: object, what: str) -> None:
+    """ValueError unless `value` is a positive finite number (a bool is not)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < float("inf"):
-        raise TypeError(f"{what} must be a positive finite number, got {value!r}")
+        raise ValueError(f"{what} must be a positive finite number, got {value!r}")
 
 
 def _check_plain(value: object, where: str) -> None:
