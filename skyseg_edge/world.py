@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import hashlib
 import json
+import re
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +40,8 @@ from skyseg_edge.data import (
 
 #: Scenes a World keeps in memory: the one being fused and the next one being captured.
 RECENT_SCENES = 2
+#: Longest data set part of a cached scene's file names.
+CACHE_NAME_CHARS = 64
 #: Camera ids in capture seeds: the leader, followers (which add the box corner), and the
 #: single high-cost UAV of the baselines.
 _LEADER_CAMERA = 0
@@ -133,7 +137,7 @@ class World:
         return scene
 
     def _cached(self, index: int) -> Scene:
-        stem = self.cache_dir / f"{self.split}-{index:06d}"
+        stem = self.cache_dir / f"{_cache_name(self.dataset.name)}-{self.split}-{index:06d}"
         paths = {part: stem.with_suffix(f".{part}") for part in ("image.npy", "labels.npy", "meta.json")}
         if all(path.exists() for path in paths.values()):
             meta = json.loads(paths["meta.json"].read_text())
@@ -202,6 +206,16 @@ class World:
     def ground_truth(self, index: int) -> np.ndarray:
         """Labels on the fused grid, (fused_h, fused_w)."""
         return fused_ground_truth(self.scene(index), self.setup)
+
+
+def _cache_name(dataset_name: str) -> str:
+    """A file-name part for a data set (`synthetic:0`, `sdd:/data/sdd`, ...): scenes are cached by
+    data set, split and index, so one cache folder may serve several data sets. Long names keep a
+    prefix and a hash of the whole."""
+    name = re.sub(r"[^A-Za-z0-9]+", "_", dataset_name).strip("_")
+    if len(name) <= CACHE_NAME_CHARS:
+        return name
+    return f"{name[:CACHE_NAME_CHARS - 9]}-{hashlib.sha256(dataset_name.encode()).hexdigest()[:8]}"
 
 
 def mission_world(config: MissionConfig, *, onset_scene: int = 0, gradient: bool = False) -> World:

@@ -1,5 +1,6 @@
 """Weather that changes: a stream that flies from clear into weather at a stated scene, and a
-corruption whose strength varies across the scene (`world.Weather`)."""
+corruption whose strength varies across the scene (`world.Weather`); and a World's scene cache,
+which keeps the scenes of different data sets apart."""
 
 from __future__ import annotations
 
@@ -53,3 +54,11 @@ def test_a_gradient_blends_clear_and_corrupted_by_each_columns_ground_position(s
 def test_a_negative_onset_is_refused():
     with pytest.raises(ValueError, match="onset scene must be 0 or more"):
         Weather("snow", 5, onset_scene=-1)
+
+
+def test_one_scene_cache_keeps_the_scenes_of_two_data_sets_apart(tmp_path):
+    suburban = World("synthetic", "val", cache_dir=tmp_path).leader_image(0)
+    districts = World("districts", "val", cache_dir=tmp_path).leader_image(0)
+    assert not np.array_equal(suburban, districts)
+    np.testing.assert_array_equal(World("synthetic", "val", cache_dir=tmp_path).leader_image(0), suburban)
+    assert {path.name.split("-")[0] for path in tmp_path.iterdir()} == {"synthetic_0", "districts_0"}
