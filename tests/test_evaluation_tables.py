@@ -160,6 +160,10 @@ def test_claims_hold_when_the_tables_show_them():
     assert len(found) == 6 and all(c.holds for c in found.values())
     assert found["SkySeg L-3F above the best single-UAV baseline (clean)"].delta == pytest.approx(10, abs=0.2)
     assert found["SkySeg L-3F above the best single-UAV baseline (clean)"].paper_delta == 5.91
+    floodnet = {c.statement: c.paper_delta for c in claims(tables, protocol="floodnet")}
+    assert floodnet["SkySeg L-3F above the best single-UAV baseline (clean)"] == 3.31
+    assert floodnet["SkySeg L-3F above the best single-UAV baseline (corrupted mean)"] == 6.45
+    assert floodnet["Adaptation raises SkySeg L-3F's corrupted mean"] is None, "the paper gives none for FloodNet"
 
     bad = _scores({(LEADER_ONLY, "clean"): 0.7})
     tables = build_tables(TABLES, fake_results(["clean"], bad), model_names=MODEL_NAMES, setup=CameraSetup(),

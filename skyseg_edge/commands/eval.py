@@ -262,7 +262,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"error: {error}") from None
     rows = build_tables(tables, evaluation.results, model_names=evaluation.model_names, setup=evaluation.setup,
                         log=evaluation.log, onset=settings.onset)
-    found = [] if chosen else claims(rows)
+    found = [] if chosen else claims(rows, protocol=args.protocol)
     doc = document(evaluation, rows, found, weights=weights, threads=torch.get_num_threads(), quick=args.quick)
     if args.json == STDOUT:
         write_json_output(STDOUT, doc, allow_nan=False)

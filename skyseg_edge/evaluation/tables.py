@@ -49,6 +49,14 @@ RECOVERY_MIN_FRAMES = max(FINAL_GAIN_FRAMES, RECOVERY_WINDOW)
 PAPER_GAIN_OVER_BEST_BASELINE_CLEAN = 5.91
 PAPER_GAIN_OVER_BEST_BASELINE_CORRUPTED = 10.91
 PAPER_TTA_GAIN_CORRUPTED = 8.59
+#: The paper's deltas per protocol (`eval --protocol`): (over the best baseline on clean data, on
+#: the corrupted mean, TTA on the corrupted mean). FloodNet-C's are from its text ("3.31% on
+#: FloodNet", "FloodNet-C (severity 3), accuracy improves by an average of 6.45%"); it gives no
+#: TTA delta for FloodNet.
+PAPER_DELTAS = {
+    "sdd": (PAPER_GAIN_OVER_BEST_BASELINE_CLEAN, PAPER_GAIN_OVER_BEST_BASELINE_CORRUPTED, PAPER_TTA_GAIN_CORRUPTED),
+    "floodnet": (3.31, 6.45, None),
+}
 
 Results = Mapping[str, Mapping[Run, RunResult]]
 """Per weather, each run's result."""
@@ -188,8 +196,10 @@ def _row(rows: list[dict], method: str) -> dict:
     return next(r for r in rows if r["method"] == method)
 
 
-def claims(tables: Mapping[str, list[dict]]) -> list[Claim]:
-    """The issue's claims on whichever columns were run (a claim needs its column)."""
+def claims(tables: Mapping[str, list[dict]], protocol: str = "sdd") -> list[Claim]:
+    """The issue's claims on whichever columns were run (a claim needs its column), beside the
+    paper's deltas of `protocol` (`PAPER_DELTAS`)."""
+    paper_clean, paper_corrupted, paper_tta = PAPER_DELTAS[protocol]
     overall = tables["overall"]
     skyseg, leader_only = _row(overall, "SkySeg L-3F"), _row(overall, "Leader only")
     baselines = [_row(overall, "SegFormer-B1 (single UAV)"), _row(overall, "DeepLabv3+ (single UAV)")]
@@ -201,16 +211,16 @@ def claims(tables: Mapping[str, list[dict]]) -> list[Claim]:
         found += [
             Claim("SkySeg L-3F above leader only (clean)", skyseg[CLEAN] - leader_only[CLEAN]),
             Claim("SkySeg L-3F above the best single-UAV baseline (clean)",
-                  skyseg[CLEAN] - max(b[CLEAN] for b in baselines), PAPER_GAIN_OVER_BEST_BASELINE_CLEAN),
+                  skyseg[CLEAN] - max(b[CLEAN] for b in baselines), paper_clean),
             Claim("Attention selection at least as good as random at L-F (clean)",
                   attention[CLEAN] - random[CLEAN], allow_tie=True),
         ]
     if not math.isnan(skyseg[MEAN]):
         found += [
             Claim("Adaptation raises SkySeg L-3F's corrupted mean", with_tta[MEAN] - without_tta[MEAN],
-                  PAPER_TTA_GAIN_CORRUPTED),
+                  paper_tta),
             Claim("SkySeg L-3F above the best single-UAV baseline (corrupted mean)",
-                  skyseg[MEAN] - max(b[MEAN] for b in baselines), PAPER_GAIN_OVER_BEST_BASELINE_CORRUPTED),
+                  skyseg[MEAN] - max(b[MEAN] for b in baselines), paper_corrupted),
             Claim("Attention selection at least as good as random at L-F (corrupted mean)",
                   attention[MEAN] - random[MEAN], allow_tie=True),
         ]
