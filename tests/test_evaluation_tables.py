@@ -68,7 +68,7 @@ def fake_results(weathers, miou_of) -> dict:
         for run, fusions in runs_of(TABLES).items():
             result = RunResult(NUM_CLASSES, frames=1)
             for fusion in fusions or {None}:
-                result.confusions[fusion] = confusion_with_miou(miou_of(run, fusion, weather))
+                result.frame_confusions[fusion] = [confusion_with_miou(miou_of(run, fusion, weather))]
             if isinstance(run, SwarmRun) and run.followers:
                 result.refinements = run.followers
                 result.fusion_data_bytes = run.followers * 1_440_000

@@ -248,10 +248,18 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         set_compute_threads(args.threads)
-    special = {"token_scores": TOKEN_SCORE_TABLE, "byzantine": BYZANTINE_TABLE, "bn_aggregations": BN_AGGREGATION_TABLE,
-               "wires": WIRE_TABLE, "mechanisms": MECHANISMS_TABLE, "ln_forms": LN_FORMS_TABLE,
-               "selectors": SELECTOR_GRID_TABLE, "weather_switch": WEATHER_SWITCH_TABLE}
-    chosen = [table for option, table in special.items() if getattr(args, option)]
+    # Each table option: its table and where its document goes by default.
+    special = {
+        "token_scores": (TOKEN_SCORE_TABLE, DEFAULT_TOKEN_SCORES_JSON),
+        "byzantine": (BYZANTINE_TABLE, DEFAULT_BYZANTINE_JSON),
+        "bn_aggregations": (BN_AGGREGATION_TABLE, DEFAULT_BN_AGGREGATIONS_JSON),
+        "wires": (WIRE_TABLE, DEFAULT_WIRES_JSON),
+        "mechanisms": (MECHANISMS_TABLE, DEFAULT_MECHANISMS_JSON),
+        "ln_forms": (LN_FORMS_TABLE, DEFAULT_LN_FORMS_JSON),
+        "selectors": (SELECTOR_GRID_TABLE, DEFAULT_SELECTORS_JSON),
+        "weather_switch": (WEATHER_SWITCH_TABLE, DEFAULT_WEATHER_SWITCH_JSON),
+    }
+    chosen = [table for option, (table, _) in special.items() if getattr(args, option)]
     tables = tuple(chosen) or (QUICK_TABLES if args.quick else TABLES)
     settings = evaluation_settings(args)
     weights = _weights(args, roles_needed(runs_of(tables)))
@@ -268,11 +276,7 @@ def run(args: argparse.Namespace) -> int:
         write_json_output(STDOUT, doc, allow_nan=False)
         return 0
     print(markdown(evaluation, rows, found))
-    special_json = {"token_scores": DEFAULT_TOKEN_SCORES_JSON, "byzantine": DEFAULT_BYZANTINE_JSON,
-                    "bn_aggregations": DEFAULT_BN_AGGREGATIONS_JSON, "wires": DEFAULT_WIRES_JSON,
-                    "mechanisms": DEFAULT_MECHANISMS_JSON, "ln_forms": DEFAULT_LN_FORMS_JSON,
-                    "selectors": DEFAULT_SELECTORS_JSON, "weather_switch": DEFAULT_WEATHER_SWITCH_JSON}
-    json_path = Path(args.json or next((path for option, path in special_json.items() if getattr(args, option)),
+    json_path = Path(args.json or next((path for option, (_, path) in special.items() if getattr(args, option)),
                                        DEFAULT_JSON))
     write_json_output(str(json_path), doc, allow_nan=False)
     columns = weather_columns(settings.weathers) + ([MEAN] if set(settings.weathers) - {"clean"} else [])

@@ -68,11 +68,16 @@ def district_map(rng: np.random.Generator, mask_hw: tuple[int, int]) -> np.ndarr
     return kinds[np.argmin(distances, axis=0)].astype(np.uint8)
 
 
+def _taken(mask: np.ndarray) -> lay.Occupancy:
+    """An occupancy whose grid is `mask` (nonzero: taken)."""
+    occupancy = lay.Occupancy((1, 1))
+    occupancy.mask = mask.astype(np.uint8)
+    return occupancy
+
+
 def _restricted(occupancy: lay.Occupancy, allowed: np.ndarray) -> lay.Occupancy:
     """A copy of `occupancy` with everything outside `allowed` (its grid) taken."""
-    restricted = lay.Occupancy((1, 1))
-    restricted.mask = occupancy.mask | (~allowed).astype(np.uint8)
-    return restricted
+    return _taken(occupancy.mask | ~allowed)
 
 
 def _merge(occupancy: lay.Occupancy, restricted: lay.Occupancy, allowed: np.ndarray) -> None:
@@ -82,14 +87,12 @@ def _merge(occupancy: lay.Occupancy, restricted: lay.Occupancy, allowed: np.ndar
 def _clip_roads(roads: list[lay.Road], allowed: np.ndarray, step_px: float) -> list[lay.Road]:
     """The parts of straight roads whose axis lies in `allowed` (the occupancy grid), as roads."""
     clipped = []
+    outside = _taken(~allowed)
     for road in roads:
         p0, p1 = road.points[0], road.points[-1]
         n = max(2, int(np.hypot(*(p1 - p0)) / step_px))
         points = p0 + np.linspace(0.0, 1.0, n)[:, None] * (p1 - p0)
-        ij = np.floor(points / lay.OCCUPANCY_SCALE).astype(int)
-        inside = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < allowed.shape[1]) & (ij[:, 1] < allowed.shape[0])
-        keep = np.zeros(n, bool)
-        keep[inside] = allowed[ij[inside, 1], ij[inside, 0]]
+        keep = outside.free_at(points)
         start = None
         for i in range(n + 1):
             if i < n and keep[i]:

@@ -114,8 +114,8 @@ def follower_team(checkpoint: Checkpoint, run: SwarmRun) -> FollowerTeam:
 class RunResult:
     """A run's scores over the frames of one weather stream.
 
-    confusions: per fusion method (None for runs without refinements), summed over frames;
-    frame_confusions: the same per frame, in frame order.
+    frame_confusions: per fusion method (None for runs without refinements), one confusion
+    matrix per frame, in frame order; `confusions` sums them.
     follower_confusions: per follower id, its refinements against the ground truth of their boxes.
     refinements: follower results received; fusion_data_bytes / bnstats_data_bytes: their data
     bytes summed (BN statistics counted once per peer they go to); bn_refused: peers' statistics
@@ -123,7 +123,6 @@ class RunResult:
     """
 
     num_classes: int
-    confusions: dict[str | None, np.ndarray] = field(default_factory=dict)
     frame_confusions: dict[str | None, list[np.ndarray]] = field(default_factory=dict)
     follower_confusions: dict[int, np.ndarray] = field(default_factory=dict)
     frames: int = 0
@@ -132,13 +131,14 @@ class RunResult:
     bnstats_data_bytes: int = 0
     bn_refused: int = 0
 
+    @property
+    def confusions(self) -> dict[str | None, np.ndarray]:
+        """Per fusion method, the confusion matrix summed over all frames."""
+        return {fusion: sum(matrices) for fusion, matrices in self.frame_confusions.items()}
+
     def add(self, fusion: str | None, prediction: np.ndarray, ground_truth: np.ndarray) -> None:
-        matrix = confusion_matrix(prediction, ground_truth, self.num_classes)
-        self.frame_confusions.setdefault(fusion, []).append(matrix)
-        if fusion in self.confusions:
-            self.confusions[fusion] = self.confusions[fusion] + matrix
-        else:
-            self.confusions[fusion] = matrix.copy()
+        self.frame_confusions.setdefault(fusion, []).append(
+            confusion_matrix(prediction, ground_truth, self.num_classes))
 
     def add_follower(self, follower_id: int, labels: np.ndarray, ground_truth: np.ndarray) -> None:
         """One refinement, labels (h, w) resized to its box, against the box's ground truth."""

@@ -108,17 +108,17 @@ def calibrate(model: torch.nn.Module, *, dataset: str, split: str, kind: str, sc
     if scenes > len(data):
         raise ValueError(f"the {split} split of {dataset} has {len(data)} scenes, fewer than the {scenes} asked for")
     setup = setup or data.camera
-    logits, labels = [], []
+    logits, labels, views = [], [], 0
     with Progress(scenes, f"calibrating on {split} {kind} views", enabled=show_progress) as bar:
         for index in range(scenes):
             images, view_labels = scene_views(data[index], kind, setup)
             scene_logits, scene_labels = calibration_pixels(model.eval(), images, view_labels, seed=index)
             logits.append(scene_logits)
             labels.append(scene_labels)
+            views += len(images)
             bar.update(1)
     logits, labels = torch.cat(logits), torch.cat(labels)
     temperature = fit_temperature(logits, labels)
-    views = scenes * (1 if kind == "leader" else setup.grid[0] * setup.grid[1])
     return Calibration(temperature, negative_log_likelihood(logits, labels, 1.0),
                        negative_log_likelihood(logits, labels, temperature), views, len(labels))
 
