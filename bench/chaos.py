@@ -4,19 +4,21 @@ The bench starts the nodes itself (`bench.nodes`): N followers, then the leader,
 over a link that drops whole messages (`--link ideal,drop=0.05`, seeded). While the mission flies
 it injects, at seeded random times, follower faults of three kinds: SIGKILL (and a fresh process
 a moment later), SIGSTOP (SIGCONT a few seconds later) and a restart (SIGTERM, then a fresh
-process); every kind at least once. Once the leader has written a third of the frames it is
-killed (SIGKILL) while the followers keep running, and started again with the same command (as
-a supervisor would), into a fresh output folder: it flies the mission again from frame 0 with the
-options every node agreed on (the followers check that frame N flies over scene first-scene + N,
-so a leader cannot resume at a later scene alone).
+process); every kind at least once (one not yet injected is due at once when the restarted
+leader has two frames per such kind left to fly). Once the leader has written a third of the
+frames it is killed (SIGKILL) while the followers keep running, and started again with the same
+command (as a supervisor would), into a fresh output folder: it flies the mission again from
+frame 0 with the options every node agreed on (the followers check that frame N flies over scene
+first-scene + N, so a leader cannot resume at a later scene alone).
 
 Figures: faults injected by kind (and the messages the link dropped, as the nodes that wrote a
 report counted them), frames flown, fused, degraded and lost (a scene of the mission with no
 fused frame, over both leader runs), the frames of the restarted leader with at least one
 follower result (the swarm recovers from the restart), node crashes (a process that exited on
 its own with an error, with the exception its log ends with), and processes left behind after
-the bench stopped the swarm. Must hold: every scene fused (degraded where a fault needs it), no
-frame lost, results again after the leader restart, no crash, nothing left behind.
+the bench stopped the swarm, and when each fault came. Must hold: every fault kind injected,
+every scene fused (degraded where a fault needs it), no frame lost, results again after the
+leader restart, no crash, nothing left behind.
 """
 
 from __future__ import annotations
@@ -50,6 +52,11 @@ LEADER_WAIT_S = 60
 #: The bench gives up on a mission after this long (a stall is a failed figure, not a hang).
 MISSION_LIMIT_S, QUICK_MISSION_LIMIT_S = 1500, 420
 FOLLOWER_FAULTS = ("follower_sigkill", "follower_sigstop", "follower_restart")
+#: Every fault the bench injects, as its record counts them.
+FAULT_KINDS = (*FOLLOWER_FAULTS, "leader_kill_restart")
+#: A kind not yet injected is due at once when the restarted leader has this many frames per such
+#: kind left to fly, so that a short or fast mission still sees every kind.
+FRAMES_LEFT_PER_PLANNED_FAULT = 2
 POLL_S = 0.2
 _STOPPED = nodes.STOPPED_EXITS
 
@@ -105,9 +112,25 @@ class _Swarm:
         return [*self.retired, *self.follower.values(), *(leader for leader, _, _ in self.leaders)]
 
 
+def fault_due(gap_over: bool, kinds_left: int, frames_left: int | None) -> bool:
+    """Whether a follower fault is due now.
+
+    gap_over: the random gap since the last fault has passed; kinds_left: the kinds not yet
+    injected; frames_left: the frames the restarted leader has still to fly (None before the
+    leader restart, when the mission still has all of them ahead). No fault on the last frame
+    (nothing would be left to recover into); a missing kind comes at once when frames run short.
+    """
+    if frames_left is None:
+        return gap_over
+    if frames_left <= 1:
+        return False
+    return gap_over or (kinds_left > 0 and frames_left <= FRAMES_LEFT_PER_PLANNED_FAULT * kinds_left)
+
+
 def _fly(swarm: _Swarm, rng: random.Random, gap_s: tuple[float, float], limit_s: float) -> dict:
     """Fly the mission under faults; the faults injected and how the mission ended."""
-    faults = dict.fromkeys((*FOLLOWER_FAULTS, "leader_kill_restart"), 0)
+    faults = dict.fromkeys(FAULT_KINDS, 0)
+    timeline: list[dict] = []  # every fault: seconds after the start, its kind, the follower
     plan = rng.sample(FOLLOWER_FAULTS, len(FOLLOWER_FAULTS))  # every kind once, then at random
     due: list[tuple[float, str, int]] = []  # (time, action, follower)
     kill_at = max(1, int(swarm.frames * LEADER_KILL_SHARE))
@@ -130,10 +153,10 @@ def _fly(swarm: _Swarm, rng: random.Random, gap_s: tuple[float, float], limit_s:
             break
         if faults["leader_kill_restart"] == 0 and len(swarm.records()) >= kill_at:
             leader.kill_group()
-            done = swarm.records()
             time.sleep(rng.uniform(*RESTART_AFTER_S))
             swarm.start_leader(swarm.frames, 0)
             faults["leader_kill_restart"] += 1
+            timeline.append({"after_s": round(now - started, 1), "fault": "leader_kill_restart"})
         for entry in [d for d in due if d[0] <= now]:
             due.remove(entry)
             _, action, i = entry
@@ -150,7 +173,8 @@ def _fly(swarm: _Swarm, rng: random.Random, gap_s: tuple[float, float], limit_s:
         busy = {i for _, _, i in due}
         ready = [i for i, node in swarm.follower.items() if node.alive() and not node.stopped and i not in busy]
         flown_now = len(nodes.read_records(swarm.leaders[-1][1] / "frames.jsonl"))
-        if now >= next_fault and ready and (faults["leader_kill_restart"] == 0 or flown_now < swarm.frames - 1):
+        frames_left = swarm.frames - flown_now if faults["leader_kill_restart"] else None
+        if ready and fault_due(now >= next_fault, len(plan), frames_left):
             kind = plan.pop(0) if plan else rng.choice(FOLLOWER_FAULTS)
             i = rng.choice(ready)
             node = swarm.follower[i]
@@ -169,12 +193,13 @@ def _fly(swarm: _Swarm, rng: random.Random, gap_s: tuple[float, float], limit_s:
                 swarm.retire(i)
                 swarm.start_follower(i)
             faults[kind] += 1
+            timeline.append({"after_s": round(now - started, 1), "fault": kind, "follower": i})
             next_fault = time.monotonic() + rng.uniform(*gap_s)
         time.sleep(POLL_S)
     for _, action, i in due:
         if action == "cont":
             swarm.follower[i].signal(signal.SIGCONT)
-    return {"faults": faults, "leader_exit": ended, "stalled": stalled,
+    return {"faults": faults, "timeline": timeline, "leader_exit": ended, "stalled": stalled,
             "wall_s": round(time.monotonic() - started, 1)}
 
 
@@ -232,6 +257,7 @@ def measure(options: Options) -> dict:
         "link_seed": SEED,
         "deadline_ms": DEADLINE_MS,
         "faults": faults,
+        "fault_timeline": flown["timeline"],
         "frames_flown": len(records),
         "frames_fused": len(scenes),
         "frames_degraded": sum(1 for record in records if record["degraded"]),
@@ -257,6 +283,7 @@ def measure(options: Options) -> dict:
         "run_dir": str(out),
     }
     failed = [name for name, bad in (
+        ("a fault kind never injected", not all(faults[kind] for kind in FAULT_KINDS)),
         ("frames lost", result["frames_lost"] != 0),
         ("frames not fused", result["frames_fused"] != frames),
         ("node crashes", result["node_crashes"] != 0),
@@ -272,7 +299,7 @@ def measure(options: Options) -> dict:
 
 def markdown(result: dict) -> str:
     faults = result["faults"]
-    rows = [[kind, faults[kind]] for kind in (*FOLLOWER_FAULTS, "leader_kill_restart")]
+    rows = [[kind, faults[kind]] for kind in FAULT_KINDS]
     drops = faults["link_drops_counted"]
     rows.append(["messages dropped by the link (counted by the nodes that wrote a report)",
                  f"{sum(drops.values())}" + (f" ({', '.join(f'{k} {n}' for k, n in drops.items())})" if drops else "")])

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import nodes, soak
+from bench import chaos, nodes, soak
 from bench.fuzz_injector import KINDS, Mutator, Observed
 from skyseg_edge.protocol import DecodeError, decode
 from skyseg_edge.transport import keys
@@ -119,6 +119,15 @@ def test_a_patch_request_outside_the_scene_is_well_formed(inputs):
 # -- smoke runs of the real swarm -----------------------------------------------------------------
 
 
+def test_a_fault_kind_not_yet_injected_comes_when_the_restarted_leaders_frames_run_short():
+    # Before the leader restart the whole mission is still ahead: only the random gap counts.
+    assert not chaos.fault_due(False, 3, None) and chaos.fault_due(True, 0, None)
+    # After it: three kinds missing are due with six frames left, not with seven; none on the last frame.
+    assert chaos.fault_due(False, 3, 6) and not chaos.fault_due(False, 3, 7)
+    assert chaos.fault_due(False, 1, 2) and not chaos.fault_due(False, 0, 2)
+    assert not chaos.fault_due(True, 3, 1) and chaos.fault_due(True, 0, 2)
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     """`python -m bench SUITE --quick` into a fresh folder; (exit status, its JSON record), cached."""
@@ -152,6 +161,8 @@ def test_chaos_quick_injects_every_fault_kind_and_accounts_for_every_frame(quick
     result = record["result"]
     assert all(result["faults"][kind] >= 1 for kind in ("follower_sigkill", "follower_sigstop", "follower_restart"))
     assert result["faults"]["leader_kill_restart"] == 1 and len(result["leader_runs"]) == 2
+    timeline = [entry["fault"] for entry in result["fault_timeline"]]
+    assert Counter(timeline) == {kind: n for kind, n in result["faults"].items() if kind != "link_drops_counted" and n}
     assert result["leader_runs"][1]["first_scene"] == 0
     assert result["frames_flown"] == sum(run["frames"] for run in result["leader_runs"])
     assert result["leader_runs"][1]["frames"] == result["frames_planned"]
