@@ -161,12 +161,12 @@ def follower_results(follower_weights: str | Path, count: int, scene_cache: str 
 
 
 def weights(options: Options) -> tuple[Path, Path]:
-    """The leader's and the followers' checkpoints: the given ones, else the shipped ones."""
-    from skyseg_edge.models import DEFAULT_WEIGHTS
+    """The leader's and the followers' checkpoints: the given ones, else the shipped ones (the suburban world's)."""
+    from skyseg_edge.models import shipped_weights
 
     paths = []
     for role, given in (("leader", options.leader_weights), ("follower", options.follower_weights)):
-        path = Path(given) if given else DEFAULT_WEIGHTS[role]
+        path = Path(given) if given else shipped_weights(role)
         if not path.exists():
             raise BenchError(f"no {role} checkpoint at {path}; pass --{role}-weights "
                              f"(byte counts and latencies do not depend on what the model learned)")

@@ -66,3 +66,23 @@ def test_scenes_command_is_listed_and_rejects_bad_sizes(tmp_path):
         timeout=60,
     )
     assert bad.returncode == 2 and "64x64" in bad.stderr
+
+
+def test_scenes_command_writes_the_world_of_districts_and_refuses_an_unknown_world(tmp_path):
+    out = tmp_path / "districts"
+    command = [sys.executable, "-m", "skyseg_edge", "scenes", "--count", "1", "--world", "districts", "--split",
+               "val", "--size", "480x320", "--preview", "0", "--out", str(out)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    metadata = json.loads((out / "metadata.json").read_text())
+    first = metadata["scenes"][0]
+    assert metadata["world"] == "districts" and first["name"] == "districts-s0-1000000"
+    expected = generate_scene(0, 1_000_000, (320, 480), world="districts")
+    image_module = pytest.importorskip("PIL.Image")
+    with image_module.open(out / first["labels"]) as labels:
+        assert np.array_equal(np.array(labels), expected.labels)
+
+    bad = subprocess.run([*command[:7], "city", "--out", str(tmp_path / "city")], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "argument --world: unknown world 'city'; valid: suburban, districts" in bad.stderr
+    assert not (tmp_path / "city").exists()

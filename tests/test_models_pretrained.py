@@ -104,3 +104,29 @@ def test_init_refuses_a_file_that_is_not_torchvisions_mobilenet_v2(tmp_path, rem
     torch.save(tensors, tmp_path / "weights.pth")
     with pytest.raises(PretrainedError, match=message):
         init_from_pretrained(create("deeplabv3plus-mobilenetv2", 10), tmp_path / "weights.pth")
+
+
+def test_init_from_a_checkpoint_of_the_project_fine_tunes_its_whole_model(tmp_path):
+    """The same model and classes: every tensor, decoder included (fp16 values, as saved); other
+    classes: the backbone only; another model: refused."""
+    from skyseg_edge.models import save_checkpoint
+
+    torch.manual_seed(5)
+    trained = create("deeplabv3plus-mobilenetv2", 10)
+    save_checkpoint(tmp_path / "trained.pt", trained, class_names=FLOODNET_CLASSES)
+    model = create("deeplabv3plus-mobilenetv2", 10)
+    report = init_from_pretrained(model, tmp_path / "trained.pt")
+    assert report["kind"] == "skyseg-edge checkpoint"
+    assert report["tensors"] == len(model.state_dict())
+    for key, value in trained.state_dict().items():
+        expected = value.half().float() if value.is_floating_point() else value
+        torch.testing.assert_close(model.state_dict()[key], expected, rtol=0, atol=0, msg=key)
+
+    other_classes = create("deeplabv3plus-mobilenetv2", 23)
+    fresh_head = {k: v.clone() for k, v in other_classes.state_dict().items() if not k.startswith("backbone.")}
+    report = init_from_pretrained(other_classes, tmp_path / "trained.pt")
+    assert report["kind"] == "skyseg-edge checkpoint (backbone only: other classes)"
+    for key, value in fresh_head.items():
+        torch.testing.assert_close(other_classes.state_dict()[key], value, rtol=0, atol=0, msg=key)
+    with pytest.raises(PretrainedError, match="holds a deeplabv3plus-mobilenetv2, not the segformer-b1"):
+        init_from_pretrained(create("segformer-b1", 10), tmp_path / "trained.pt")

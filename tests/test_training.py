@@ -154,21 +154,31 @@ def _markdown_rows(text: str, header_start: str) -> list[list[str]]:
     return rows
 
 
-def test_the_shipped_checkpoints_are_what_docs_training_says():
+def _training_doc() -> str:
     from pathlib import Path
 
-    from skyseg_edge.commands.train import ROLE_DEFAULTS
-    from skyseg_edge.models import DEFAULT_WEIGHTS
+    return (Path(__file__).parents[1] / "docs" / "training.md").read_text()
 
-    text = (Path(__file__).parents[1] / "docs" / "training.md").read_text()
-    roles = ("leader", "follower", "follower-segformer")
-    checkpoints = {role: load_checkpoint(DEFAULT_WEIGHTS[role]) for role in roles}
-    # The validation table: one column per role, classes then mIoU.
-    for row in _markdown_rows(text, "| class | leader SegFormer-B1"):
-        for role, value in zip(roles, row[1:]):
+
+def _check_validation_table(text: str, header_start: str, checkpoints: dict) -> None:
+    """The validation table under `header_start`: one column per role, classes then mIoU."""
+    rows = _markdown_rows(text, header_start)
+    assert [row[0] for row in rows] == [*FLOODNET_CLASSES, "mIoU"]
+    for row in rows:
+        for role, value in zip(checkpoints, row[1:]):
             summary = checkpoints[role].training
             measured = summary["val_miou"] if row[0] == "mIoU" else summary["val_iou_per_class"][row[0]]
             assert measured == float(value), (role, row[0])
+
+
+def test_the_shipped_checkpoints_are_what_docs_training_says():
+    from skyseg_edge.commands.train import ROLE_DEFAULTS
+    from skyseg_edge.models import DEFAULT_WEIGHTS
+
+    text = _training_doc()
+    roles = ("leader", "follower", "follower-segformer")
+    checkpoints = {role: load_checkpoint(DEFAULT_WEIGHTS[role]) for role in roles}
+    _check_validation_table(text, "| class | leader SegFormer-B1", checkpoints)
     # Steps and training time of each role, and the defaults `train all` uses.
     for role, steps, seconds in _markdown_rows(text, "| role | steps | training time"):
         summary = checkpoints[role].training
@@ -182,3 +192,38 @@ def test_the_shipped_checkpoints_are_what_docs_training_says():
         name, size = file.split(" (")
         assert DEFAULT_WEIGHTS[role].name == name.strip("`")
         assert f"{DEFAULT_WEIGHTS[role].stat().st_size / 1e6:.1f} MB)" == size
+
+
+def test_each_world_flies_and_trains_its_own_shipped_checkpoints():
+    """The suburban world (and SDD, FloodNet) default to the package's weights/, the world of
+    districts to weights/districts/: the models fine-tuned on it, shipped."""
+    from skyseg_edge.models import DEFAULT_WEIGHTS, shipped_weights
+    from skyseg_edge.models.shipped import ships_weights_for
+
+    assert ships_weights_for("synthetic:3") and ships_weights_for("districts:0:8")
+    assert not ships_weights_for("floodnet:/data/floodnet") and not ships_weights_for("sdd:/data/sdd")
+    for role, path in DEFAULT_WEIGHTS.items():
+        assert shipped_weights(role) == shipped_weights(role, "synthetic:3") == path
+        assert shipped_weights(role, "floodnet:/data/floodnet") == path
+        districts = shipped_weights(role, "districts:0:8")
+        assert (districts.parent.name, districts.name) == ("districts", path.name)
+        assert TrainConfig(role=role, dataset="districts").output_path == districts
+        assert load_checkpoint(districts).training["dataset"] == "districts"
+
+
+def test_the_district_checkpoints_are_what_docs_training_says():
+    """Fine-tuned from the suburban checkpoints (`--init`), calibrated: validation table, steps
+    and training time, temperatures."""
+    from skyseg_edge.models import DEFAULT_WEIGHTS, shipped_weights
+
+    text = _training_doc()
+    checkpoints = {role: load_checkpoint(shipped_weights(role, "districts")) for role in DEFAULT_WEIGHTS}
+    _check_validation_table(text, "| class | districts leader SegFormer-B1", checkpoints)
+    rows = _markdown_rows(text, "| districts role | steps | training time")
+    assert [row[0] for row in rows] == list(DEFAULT_WEIGHTS)
+    for role, steps, seconds, temperature in rows:
+        checkpoint = checkpoints[role]
+        assert checkpoint.training["init"]["path"] == f"skyseg_edge/weights/{DEFAULT_WEIGHTS[role].name}"
+        assert checkpoint.training["steps"] == int(steps)
+        assert round(checkpoint.training["train_time_s"]) == int(seconds.split()[0])
+        assert f"{checkpoint.temperature:.3f}" == temperature

@@ -169,13 +169,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _weights(args: argparse.Namespace, roles: list[str]) -> dict[str, str]:
-    """The checkpoint of each role: the explicit one, else the shipped default."""
-    from skyseg_edge.models import DEFAULT_WEIGHTS
+    """The checkpoint of each role: the explicit one, else the one shipped for --dataset."""
+    from skyseg_edge.models import shipped_weights
 
     paths = {}
     for role in roles:
         option = WEIGHT_OPTIONS[role]
-        path = Path(getattr(args, option) or DEFAULT_WEIGHTS[role])
+        path = Path(getattr(args, option) or shipped_weights(role, args.dataset))
         if not path.is_file():
             raise SystemExit(f"error: no {role} checkpoint at {path}; train one with `skyseg-edge train {role}` "
                              f"or pass --{option.replace('_', '-')}")

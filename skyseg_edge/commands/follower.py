@@ -49,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
     with open_recorder(args, name) as recorder, stop_on_signals(stop=stop), \
             open_transport(args, "follower", args.id, radio, recorder) as transport:
         context = node_context(args, radio)
-        model = FollowerModel(load_weights(context.config.follower_weights, "follower"), adapt=context.config.adapt,
+        weights = load_weights(context.config.follower_weights, "follower", context.config.dataset)
+        model = FollowerModel(weights, adapt=context.config.adapt,
                               bn_aggregation=context.config.bn_aggregation, device=args.torch_device)
         transport.limit_payloads(payload_limits(context.world, model.bn.layout.total_channels if model.bn else None,
                                                   wire=context.config.wire))

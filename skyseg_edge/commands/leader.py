@@ -61,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
         with open_recorder(args, "leader") as recorder, stop_on_signals(stop=stop), \
                 open_transport(args, "leader", 0, radio, recorder) as transport:
             context = node_context(args, radio)
-            model = LeaderModel(load_weights(context.config.leader_weights, "leader"), adapt=context.config.adapt,
-                                device=args.torch_device)
+            weights = load_weights(context.config.leader_weights, "leader", context.config.dataset)
+            model = LeaderModel(weights, adapt=context.config.adapt, device=args.torch_device)
             bn_hub = BnHub.of_mission(transport, context.config, wait_s=args.peer_wait_ms / 1000.0)
             transport.limit_payloads(payload_limits(context.world, bn_channels=bn_hub and bn_hub.bn_check["bn_channels"],
                                                     wire=context.config.wire))

@@ -1,7 +1,8 @@
 """Generate synthetic aerial scenes: images, palette label maps, metadata and a preview sheet.
 
-Scene i of the output is `generate_scene(SEED, first index of SPLIT + START + i)`, the same scene
-that `open_dataset("synthetic:SEED", SPLIT)[START + i]` gives. Written under OUT:
+Scene i of the output is `generate_scene(SEED, first index of SPLIT + START + i, world=WORLD)`,
+the same scene that `open_dataset("synthetic:SEED", SPLIT)[START + i]` gives (`districts:SEED`
+with `--world districts`). Written under OUT:
 
   images/<name>.png (or .jpg)   the full-resolution RGB image
   labels/<name>.png             the label map: an indexed PNG, pixel value = class index
@@ -9,7 +10,9 @@ that `open_dataset("synthetic:SEED", SPLIT)[START + i]` gives. Written under OUT
                                 class shares and generation time
   preview.png                   image | colour-coded labels for the first scenes, with a legend
 
-Example:  skyseg-edge scenes --count 4 --seed 0 --out runs/scenes
+Examples:
+  skyseg-edge scenes --count 4 --seed 0 --out runs/scenes
+  skyseg-edge scenes --count 4 --world districts --split val --out runs/districts
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import json
 import time
 from pathlib import Path
 
-from skyseg_edge.arguments import THREADS_HELP, positive_int, size_type
+from skyseg_edge.arguments import THREADS_HELP, UsageError, positive_int, size_type
 
 HELP = "generate synthetic aerial scenes (images, labels, metadata, preview)"
 
@@ -34,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=int, default=4, help="number of scenes (default: 4)")
     parser.add_argument("--seed", type=int, default=0, help="scene family (default: 0)")
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    parser.add_argument("--world", default="suburban",
+                        help="the generated world: suburban (spec synthetic) or districts (default: %(default)s)")
     parser.add_argument(
         "--split",
         choices=("train", "val", "test"),
@@ -100,11 +105,13 @@ def run(args: argparse.Namespace) -> int:
     from skyseg_edge.data.classes import FLOODNET_CLASSES, IGNORE_COLOR, IGNORE_INDEX, palette
     from skyseg_edge.data.datasets import SYNTHETIC_SPLITS
     from skyseg_edge.data.files import write_label_png
-    from skyseg_edge.data.scenes import DEFAULT_SCENE_HW, SCENE_GSD_M, generate_scene
+    from skyseg_edge.data.scenes import DEFAULT_SCENE_HW, SCENE_GSD_M, WORLDS, generate_scene
     from skyseg_edge.emulation import set_compute_threads
 
     if args.count < 0 or args.seed < 0 or args.start < 0:
         raise SystemExit("skyseg-edge scenes: --count, --seed and --start must be non-negative")
+    if args.world not in WORLDS:
+        raise UsageError("--world", f"unknown world {args.world!r}; valid: {', '.join(WORLDS)}")
     set_compute_threads(args.threads)
     size_hw = args.size or DEFAULT_SCENE_HW
     (args.out / "images").mkdir(parents=True, exist_ok=True)
@@ -119,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     for i in range(args.count):
         index = first + i
         start, start_cpu = time.perf_counter(), time.process_time()
-        scene = generate_scene(args.seed, index, size_hw)
+        scene = generate_scene(args.seed, index, size_hw, world=args.world)
         elapsed_ms = 1000 * (time.perf_counter() - start)
         times_ms.append(elapsed_ms)
         cpu_ms.append(1000 * (time.process_time() - start_cpu))
@@ -152,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
 
     metadata = {
         "generator": "skyseg_edge.data.generate_scene",
+        "world": args.world,
         "seed": args.seed,
         "split": args.split,
         "scene_hw": list(size_hw),

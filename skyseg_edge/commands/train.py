@@ -3,17 +3,20 @@
 Roles: `leader` (SegFormer-B1 on leader views), `follower` (DeepLabv3+ / MobileNetV2 on follower
 views of one 2x2 cell), `follower-segformer` (SegFormer-B1 on follower views, for the Seg_*
 fusion variants). `all` trains the three in turn. --dataset chooses the data (the synthetic
-scenes by default; sdd:PATH, floodnet:PATH): the classes and the camera are the data set's.
+scenes by default; districts, sdd:PATH, floodnet:PATH): the classes and the camera are the data
+set's.
 --init starts from pretrained weights on disk: a transformers SegFormer / MiT checkpoint folder
 (save_pretrained layout) for the SegFormer roles, torchvision's MobileNetV2 weights file for the
-follower. Views are rendered once into --cache-dir; the training state is saved to --work-dir
-every --checkpoint-every steps, and --resume carries on from it. The checkpoint lands in the
-package's weights/ for the synthetic scenes unless --output says otherwise (another data set
-needs --output: the shipped checkpoints are never overwritten with other classes), with the
-LN/BN source statistics that adaptation starts from.
+follower, or a checkpoint of this project (fine-tuning a shipped model on another world). Views
+are rendered once into --cache-dir; the training state is saved to --work-dir every
+--checkpoint-every steps, and --resume carries on from it. The checkpoint lands in the package's
+weights/ for the synthetic scenes (weights/districts/ for the world of districts) unless --output
+says otherwise (SDD and FloodNet need --output: the shipped checkpoints are never overwritten
+with other classes), with the LN/BN source statistics that adaptation starts from.
 
 Examples:
   skyseg-edge train leader
+  skyseg-edge train leader --dataset districts --init skyseg_edge/weights/leader-segformer-b1.pt --steps 700 --lr 3e-4
   skyseg-edge train leader --dataset sdd:~/data/sdd --init ~/models/mit-b1 --output sdd-leader.pt
   skyseg-edge train follower --dataset sdd:~/data/sdd --init mobilenet_v2-b0353104.pth --output sdd-follower.pt
 """
@@ -52,8 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", default="synthetic", help=f"{DATASET_HELP} (default: %(default)s)")
     parser.add_argument("--init", metavar="PATH",
                         help="start from pretrained weights: a transformers SegFormer / MiT checkpoint folder "
-                             "(SegFormer roles) or torchvision's MobileNetV2 weights file (follower); "
-                             "default: from scratch")
+                             "(SegFormer roles), torchvision's MobileNetV2 weights file (follower) or a "
+                             "checkpoint of this project; default: from scratch")
     parser.add_argument("--steps", type=int, help="optimiser steps (default 3000; follower-segformer 2000)")
     parser.add_argument("--batch-size", type=int, help="crops per step (default 8)")
     parser.add_argument("--crop", type=size_type(), help="training crop WIDTHxHEIGHT (default 256x256)")
@@ -67,7 +70,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache-dir", help="where rendered views are kept (default .cache/views)")
     parser.add_argument("--work-dir", help="where the resumable state is kept (default .cache/train)")
     parser.add_argument("--output", metavar="FILE",
-                        help="checkpoint file (default: the package's weights/ file of the role)")
+                        help="checkpoint file (default: the package's weights/ file of the role, "
+                             "weights/districts/ for --dataset districts)")
     # --out until 0.1; everywhere else --out is a folder.
     add_deprecated_spelling(parser, "--out", "--output", dest="output")
     parser.add_argument("--resume", action="store_true", help="carry on from the saved state of --work-dir")
@@ -77,6 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _check(args: argparse.Namespace, roles: list[str]) -> None:
     """UsageError for values that cannot work, before any view is rendered or model built."""
     from skyseg_edge.data import DatasetError, open_dataset
+    from skyseg_edge.models.shipped import ships_weights_for
 
     if args.output and len(roles) > 1:
         raise UsageError("--output", "names one file; train one role at a time with it")
@@ -84,9 +89,9 @@ def _check(args: argparse.Namespace, roles: list[str]) -> None:
         open_dataset(args.dataset, "train")
     except DatasetError as error:
         raise UsageError("--dataset", str(error)) from None
-    if args.dataset.partition(":")[0] != "synthetic" and not args.output:
+    if not ships_weights_for(args.dataset) and not args.output:
         raise UsageError("--output", f"name the checkpoint file for {args.dataset}: without --output training "
-                                     "writes the shipped checkpoint, which the synthetic scenes' classes are for")
+                                     "writes the shipped checkpoint, which the generated worlds' classes are for")
     if args.init:
         from pathlib import Path
 

@@ -15,7 +15,8 @@ parts, restricted to it:
 
 Small objects (cars 3.8-5.4 m, pools 4-12 m: 13-18 px and 13-40 px at 0.3 m/px) lie almost only
 in the built districts, where the leader's 4x coarser view loses them and a follower's keeps
-them, so the cells worth refining are few and known. Main roads cross every district.
+them, so the cells worth refining are few and known. Main roads cross every district but the
+lakes, at whose shores they stop.
 """
 
 from __future__ import annotations
@@ -28,11 +29,11 @@ from skyseg_edge.data.noise import fractal_noise
 
 DISTRICT_KINDS = ("residential", "commercial", "flooded", "fields", "forest", "water")
 #: How often each kind is drawn for a district (in `DISTRICT_KINDS` order).
-DISTRICT_WEIGHTS = (0.28, 0.12, 0.16, 0.18, 0.16, 0.10)
+DISTRICT_WEIGHTS = (0.15, 0.07, 0.08, 0.30, 0.25, 0.15)
 BUILT_KINDS = ("residential", "commercial", "flooded")
 OPEN_KINDS = ("fields", "forest", "water")
 #: Districts per scene (inclusive): a 720 m x 480 m scene holds districts of about 220-290 m a side.
-DISTRICTS_PER_SCENE = (4, 7)
+DISTRICTS_PER_SCENE = (3, 6)
 #: Boundary wobble: the Voronoi distances are warped by noise of this amplitude (share of the
 #: scene's diagonal), so districts are not straight-edged polygons.
 BOUNDARY_WOBBLE = 0.08
@@ -40,16 +41,16 @@ BOUNDARY_WOBBLE = 0.08
 #: `layout.TRAFFIC_PER_M`; commercial buildings tried per hectare (each is placed at a random
 #: spot of the scene, 12 tries, and kept where it falls whole on free commercial ground).
 RESIDENTIAL_DENSITY = 0.95
-RESIDENTIAL_POOL_RATE = 0.33
-BUILT_TRAFFIC = 1.0
-COMMERCIAL_PER_HA = 3.0
+RESIDENTIAL_POOL_RATE = 0.5
+BUILT_TRAFFIC = 3.0
+COMMERCIAL_PER_HA = 4.0
 #: Fields per hectare of fields district (each 50-160 m a side; placement may fail on crowded ground).
 FIELDS_PER_HA = 0.6
 
 
 def district_map(rng: np.random.Generator, mask_hw: tuple[int, int]) -> np.ndarray:
     """District kind indices (into `DISTRICT_KINDS`) on a `mask_hw` grid: a warped Voronoi
-    partition of 4-7 districts, at least one built and one open."""
+    partition of `DISTRICTS_PER_SCENE` (3-6) districts, at least one built and one open."""
     h, w = mask_hw
     count = int(rng.integers(DISTRICTS_PER_SCENE[0], DISTRICTS_PER_SCENE[1] + 1))
     seeds = rng.uniform(0, 1, (count, 2)) * (w, h)
@@ -123,9 +124,9 @@ def build_district_layout(rng: np.random.Generator, hw: tuple[int, int], gsd_m: 
     for lake in layout.ponds:
         occupancy.take(cv2.convexHull(lake.astype(np.float32))[:, 0].astype(float))
     occupancy.mask |= kind["water"].astype(np.uint8)
-    for _ in range(int(rng.integers(1, 3))):
-        main = lay.Road(lay.crossing_line(rng, hw, 0.05 * max(hw)), rng.uniform(*lay.MAIN_ROAD_WIDTH_M) / gsd_m, True)
-        layout.roads.append(main)
+    mains = [lay.Road(lay.crossing_line(rng, hw, 0.05 * max(hw)), rng.uniform(*lay.MAIN_ROAD_WIDTH_M) / gsd_m, True)
+             for _ in range(int(rng.integers(1, 3)))]
+    layout.roads.extend(_clip_roads(mains, ~kind["water"], 2.0 / gsd_m))  # they stop at a lake's shore
     homes = kind["residential"] | kind["flooded"]
     streets = lay.street_grid(rng, hw, gsd_m, 1.0)
     layout.roads.extend(_clip_roads(streets, homes, 2.0 / gsd_m))

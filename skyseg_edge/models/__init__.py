@@ -5,9 +5,9 @@
         out = model(image_to_tensor(image), output_attentions=True)  # SegmentationOutput
 
 Also: fp16 checkpoints with metadata (`save_checkpoint`, `load_checkpoint`), the shipped ones
-(`DEFAULT_WEIGHTS`), the BN layout the followers' BN-stat messages rely on (`bn_layout`), FLOPs
-(`count_flops`), a model's sizes and speed (`describe`) and the torch device it runs on
-(`torch_device`).
+(`DEFAULT_WEIGHTS`, `shipped_weights` per data set), the BN layout the followers' BN-stat messages
+rely on (`bn_layout`), FLOPs (`count_flops`), a model's sizes and speed (`describe`) and the torch
+device it runs on (`torch_device`).
 """
 
 from skyseg_edge.models.base import SegmentationOutput
@@ -19,7 +19,7 @@ from skyseg_edge.models.summary import describe
 from skyseg_edge.models.factory import MODEL_NAMES, create, family
 from skyseg_edge.models.flops import count_flops
 from skyseg_edge.models.preprocess import IMAGENET_MEAN, IMAGENET_STD, image_to_tensor
-from skyseg_edge.models.shipped import DEFAULT_WEIGHTS
+from skyseg_edge.models.shipped import DEFAULT_WEIGHTS, shipped_weights
 
 __all__ = [
     "DEFAULT_WEIGHTS",
@@ -40,5 +40,6 @@ __all__ = [
     "load_checkpoint",
     "read_checkpoint_info",
     "save_checkpoint",
+    "shipped_weights",
     "torch_device",
 ]

@@ -14,10 +14,13 @@ torchvision's MobileNetV2 ImageNet weights. Nothing is downloaded: the files mus
   (`backbone.features.*`, the same module layout); the 1280-channel `features.18` and the
   ImageNet classifier have no place in DeepLabv3+ and are left out.
 
+- A checkpoint of this project (`models.checkpoint`, such as a shipped one): the same model, so a
+  model trained on one world is fine-tuned on another.
+
 `init_from_pretrained(model, path)` loads what fits into a fresh model of `create` (training's
 `--init`): every pretrained tensor must have a place of the same shape, and every encoder /
 backbone tensor of the model must be given; the decoder keeps its fresh initialisation unless the
-folder has a decode head with the model's class count.
+source has a decode head with the model's class count.
 """
 
 from __future__ import annotations
@@ -178,16 +181,46 @@ def _load_fitting(model: nn.Module, tensors: dict[str, Tensor], required_prefix:
     return sorted(tensors)
 
 
+def _project_checkpoint(path: Path):
+    """The project's checkpoint at `path` (`models.checkpoint.Checkpoint`), or None where `path`
+    is no such file (a folder, another torch file); one that claims to be and fails is an error."""
+    from skyseg_edge.models.checkpoint import load_checkpoint, read_checkpoint_info
+
+    if not path.is_file():
+        return None
+    try:
+        read_checkpoint_info(path)
+    except ValueError:
+        return None
+    try:
+        return load_checkpoint(path)
+    except ValueError as error:
+        raise PretrainedError(str(error)) from None
+
+
 def init_from_pretrained(model: nn.Module, path: str | os.PathLike[str]) -> dict:
     """Load pretrained weights into a fresh model of `create`; returns what was loaded, as plain
     values (for the training summary). SegFormer models take a transformers folder, DeepLabv3+
     torchvision's MobileNetV2 file. A decode head is taken only when its class count is the
-    model's (a head for other classes is dropped, as fine-tuning on a new data set needs)."""
+    model's (a head for other classes is dropped, as fine-tuning on a new data set needs). A
+    checkpoint of this project gives its whole model to any role that trains the same model."""
     path = Path(path)
+    own = _project_checkpoint(path)
+    if own is not None:
+        if own.model.name != model.name:
+            raise PretrainedError(f"{path} holds a {own.model.name}, not the {model.name} this role trains")
+        prefix = SEGFORMER_ENCODER_PREFIX if family(model.name) == "segformer" else DEEPLAB_BACKBONE_PREFIX
+        tensors = own.model.state_dict()
+        head = own.model.num_classes == model.num_classes
+        if not head:
+            tensors = {k: v for k, v in tensors.items() if k.startswith(prefix)}
+        loaded = _load_fitting(model, tensors, prefix, path)
+        kind = "skyseg-edge checkpoint" + ("" if head else f" ({prefix.rstrip('.')} only: other classes)")
+        return {"path": str(path), "kind": kind, "tensors": len(loaded)}
     if family(model.name) == "segformer":
         if not path.is_dir():
-            raise PretrainedError(f"{model.name} starts from a transformers SegFormer / MiT checkpoint folder; "
-                                  f"{path} is not a folder")
+            raise PretrainedError(f"{model.name} starts from a transformers SegFormer / MiT checkpoint folder or "
+                                  f"a checkpoint of this project; {path} is neither")
         read = read_hf_segformer(path)
         if read.model_name != model.name:
             raise PretrainedError(f"{path} holds a {read.model_name}, not the {model.name} this role trains")

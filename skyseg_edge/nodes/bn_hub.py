@@ -86,7 +86,7 @@ class BnHub:
         follower checkpoint gives the layout and the gate's source statistics); else None."""
         if config.bn_topology != STAR or not config.adapt:
             return None
-        follower = FollowerModel(load_weights(config.follower_weights, "follower"), adapt=True)
+        follower = FollowerModel(load_weights(config.follower_weights, "follower", config.dataset), adapt=True)
         if follower.bn is None:
             return None
         return cls(transport, config, bn_fingerprint=follower.bn.layout.fingerprint,

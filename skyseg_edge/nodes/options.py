@@ -203,9 +203,9 @@ def check_checkpoint_classes(option: str, weights: str, role: str, dataset, spec
     classes as `dataset`; a warning when the counts agree and the names do not. The file's header
     only is read (`models.read_checkpoint_info`); a file that cannot be read is left to the
     node's model load, which says why (exit code 1)."""
-    from skyseg_edge.models import DEFAULT_WEIGHTS, read_checkpoint_info
+    from skyseg_edge.models import read_checkpoint_info, shipped_weights
 
-    path = Path(weights) if weights else DEFAULT_WEIGHTS[role]
+    path = Path(weights) if weights else shipped_weights(role, spec)
     try:
         info = read_checkpoint_info(path)
     except (OSError, ValueError):

@@ -59,22 +59,22 @@ def node_context(args: argparse.Namespace, radio: Radio) -> NodeContext:
     )
 
 
-def weights_path(explicit: str, role: str) -> Path:
-    """The checkpoint a role loads: the explicit one, else the shipped default."""
-    from skyseg_edge.models import DEFAULT_WEIGHTS
+def weights_path(explicit: str, role: str, dataset: str) -> Path:
+    """The checkpoint a role loads: the explicit one, else the one shipped for `dataset` (a spec)."""
+    from skyseg_edge.models import shipped_weights
 
-    path = Path(explicit) if explicit else DEFAULT_WEIGHTS[role]
+    path = Path(explicit) if explicit else shipped_weights(role, dataset)
     if not path.exists():
         raise CommandError(f"no checkpoint at {path}; train one with `skyseg-edge train {role}` "
                            f"or pass --{role.split('-')[0]}-weights")
     return path
 
 
-def load_weights(explicit: str, role: str):
+def load_weights(explicit: str, role: str, dataset: str):
     """The role's checkpoint (`weights_path`), loaded; CommandError if it cannot be."""
     from skyseg_edge.models import load_checkpoint
 
-    path = weights_path(explicit, role)
+    path = weights_path(explicit, role, dataset)
     try:
         return load_checkpoint(path)
     except (OSError, ValueError) as error:

@@ -43,7 +43,7 @@ from skyseg_edge.atomic import atomic_path
 from skyseg_edge.data import open_dataset
 from skyseg_edge.data.classes import IGNORE_INDEX
 from skyseg_edge.metrics import ConfusionAccumulator
-from skyseg_edge.models import DEFAULT_WEIGHTS, create, family, image_to_tensor, save_checkpoint
+from skyseg_edge.models import create, family, image_to_tensor, save_checkpoint, shipped_weights
 from skyseg_edge.models.pretrained import init_from_pretrained
 from skyseg_edge.progress import Progress
 from skyseg_edge.training.augment import AugmentConfig, augment
@@ -94,7 +94,7 @@ class TrainConfig:
 
     @property
     def output_path(self) -> Path:
-        return Path(self.out) if self.out else DEFAULT_WEIGHTS[self.role]
+        return Path(self.out) if self.out else shipped_weights(self.role, self.dataset)
 
     @property
     def state_path(self) -> Path:
