@@ -169,11 +169,30 @@ def entropy_cell_scores(probabilities: np.ndarray, grid: tuple[int, int]) -> np.
 
 def oracle_cell_scores(coarse_labels: np.ndarray, ground_truth: np.ndarray, grid: tuple[int, int],
                        ignore_index: int = IGNORE_INDEX) -> np.ndarray:
-    """Evaluation only: the share of wrong coarse pixels per cell (ignored pixels count as right)."""
+    """Evaluation only: per cell, the mIoU its wrong coarse pixels cost the frame.
+
+    Putting right one pixel of true class t labelled p raises IoU_t by 1 / U_t (one more pixel
+    in the intersection) and IoU_p by IoU_p / U_p (one fewer in the union, to first order), with
+    I and U from the frame's own confusion of coarse labels against the ground truth; a cell
+    scores the sum over its wrong pixels, so the oracle picks the cells where a perfect follower
+    would win the most mIoU, not merely the most pixels (a wrong car pixel weighs more than a
+    wrong field pixel). Ignored pixels cost nothing.
+    """
     if coarse_labels.shape != ground_truth.shape:
         raise ValueError(f"coarse labels {coarse_labels.shape} and ground truth {ground_truth.shape} differ")
-    wrong = (coarse_labels != ground_truth) & (ground_truth != ignore_index)
-    return area_pool(wrong.astype(np.float64), grid)
+    valid = ground_truth != ignore_index
+    truth, labels = ground_truth[valid].astype(np.int64), coarse_labels[valid].astype(np.int64)
+    classes = int(max(truth.max(initial=0), labels.max(initial=0))) + 1
+    confusion = np.bincount(truth * classes + labels, minlength=classes * classes).reshape(classes, classes)
+    intersection = np.diag(confusion).astype(np.float64)
+    union = confusion.sum(0) + confusion.sum(1) - intersection
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain_truth = np.where(union > 0, 1.0 / union, 0.0)
+        gain_label = np.where(union > 0, intersection / union**2, 0.0)
+    cost = np.zeros(ground_truth.shape, dtype=np.float64)
+    wrong = valid & (coarse_labels != ground_truth)
+    cost[wrong] = gain_truth[ground_truth[wrong]] + gain_label[coarse_labels[wrong]]
+    return area_pool(cost, grid)
 
 
 def order_cell_scores(grid: tuple[int, int], reverse: bool = False) -> np.ndarray:

@@ -151,6 +151,21 @@ def test_oracle_picks_the_cells_where_the_coarse_map_is_wrong():
     assert [(c.row, c.col) for c in cells] == [(0, 1), (1, 0)]
 
 
+def test_the_oracle_weighs_a_wrong_pixel_by_the_miou_it_costs():
+    # A 2x4 frame, one cell per column pair: classes 0 (ground), 1 (car), 2 (field).
+    truth = np.array([[0, 1, 2, 2],
+                      [0, 0, 2, 2]])
+    coarse = np.array([[0, 0, 2, 0],
+                       [0, 0, 2, 0]])
+    # Confusion: I = (3, 0, 2), U = (3 + 3, 1, 4) = (6, 1, 4), IoU = (1/2, 0, 1/2).
+    # The car pixel labelled ground: 1 / U_1 + IoU_0 / U_0 = 1 + 1/12; each field pixel labelled
+    # ground: 1 / U_2 + IoU_0 / U_0 = 1/4 + 1/12. Cells are 2x2: the left holds the car pixel.
+    scores = oracle_cell_scores(coarse, truth, (1, 2))
+    np.testing.assert_allclose(scores, [[(1 + 1 / 12) / 4, 2 * (1 / 4 + 1 / 12) / 4]])
+    # One wrong car pixel outweighs two wrong field pixels: the share of wrong pixels would pick the right cell.
+    assert [(c.row, c.col) for c in top_k_cells(scores, 1)] == [(0, 0)]
+
+
 def test_order_reverse_and_seeded_random():
     order = [(c.row, c.col) for c in top_k_cells(cell_scores("order", (2, 2)), 4)]
     reverse = [(c.row, c.col) for c in top_k_cells(cell_scores("reverse", (2, 2)), 4)]

@@ -212,18 +212,18 @@ def test_each_world_flies_and_trains_its_own_shipped_checkpoints():
 
 
 def test_the_district_checkpoints_are_what_docs_training_says():
-    """Fine-tuned from the suburban checkpoints (`--init`), calibrated: validation table, steps
-    and training time, temperatures."""
+    """Fine-tuned (`--init`) from another checkpoint, calibrated: validation table, the file
+    each started from, steps and training time of its last round, temperatures."""
     from skyseg_edge.models import DEFAULT_WEIGHTS, shipped_weights
 
     text = _training_doc()
     checkpoints = {role: load_checkpoint(shipped_weights(role, "districts")) for role in DEFAULT_WEIGHTS}
     _check_validation_table(text, "| class | districts leader SegFormer-B1", checkpoints)
-    rows = _markdown_rows(text, "| districts role | steps | training time")
+    rows = _markdown_rows(text, "| districts role | fine-tuned from | steps | training time")
     assert [row[0] for row in rows] == list(DEFAULT_WEIGHTS)
-    for role, steps, seconds, temperature in rows:
+    for role, init, steps, seconds, temperature in rows:
         checkpoint = checkpoints[role]
-        assert checkpoint.training["init"]["path"] == f"skyseg_edge/weights/{DEFAULT_WEIGHTS[role].name}"
+        assert checkpoint.training["init"]["path"] == init
         assert checkpoint.training["steps"] == int(steps)
         assert round(checkpoint.training["train_time_s"]) == int(seconds.split()[0])
         assert f"{checkpoint.temperature:.3f}" == temperature

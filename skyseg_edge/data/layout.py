@@ -462,14 +462,19 @@ def _build_on(rng, layout: Layout, occ: Occupancy, gsd_m: float, lot: _Lot, pool
             occ.take(shed)
 
 
-def add_commercial(rng, layout: Layout, occ: Occupancy, gsd_m: float, count: int) -> None:
-    """Large flat-roofed buildings next to a parking lot with rows of parked cars."""
+def add_commercial(rng, layout: Layout, occ: Occupancy, gsd_m: float, count: int,
+                   within: tuple[float, float, float, float] | None = None) -> None:
+    """Large flat-roofed buildings next to a parking lot with rows of parked cars; each tried at
+    12 random centres in the scene, or in `within` (x0, y0, x1, y1 scene pixels) where given."""
     h, w = layout.hw
     for _ in range(count):
         for _attempt in range(12):
             angle = rng.uniform(0, np.pi)
             size = rng.uniform(*COMMERCIAL_SIZE_M, 2) / gsd_m
-            centre = rng.uniform(0.08, 0.92, 2) * (w, h)
+            if within is None:
+                centre = rng.uniform(0.08, 0.92, 2) * (w, h)
+            else:
+                centre = rng.uniform(within[:2], within[2:])
             u = np.array([math.cos(angle), math.sin(angle)])
             v = np.array([-u[1], u[0]])
             stall_w, stall_l = PARKING_STALL_M[0] / gsd_m, PARKING_STALL_M[1] / gsd_m
@@ -518,10 +523,11 @@ def _park_rows(rng, layout, gsd_m, lot_centre, u, v, lot_len, lot_depth, rows, s
                     )
 
 
-def add_traffic(rng, layout: Layout, gsd_m: float, traffic: float) -> None:
-    """Cars driving on the right-hand lane of every road, `traffic` (0..1) of a busy scene."""
+def add_traffic(rng, layout: Layout, gsd_m: float, traffic: float, roads: list[Road] | None = None) -> None:
+    """Cars driving on the right-hand lane of every road (or of `roads`), `traffic` (1: a busy
+    scene's `TRAFFIC_PER_M`)."""
     centres = [v.corners.mean(0) for v in layout.vehicles]
-    for road in layout.roads:
+    for road in layout.roads if roads is None else roads:
         for p0, u, length, angle in segments(road):
             v = np.array([-u[1], u[0]])
             n = rng.poisson(traffic * TRAFFIC_PER_M * length * gsd_m)
