@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from skyseg_edge.data.classes import IGNORE_INDEX
+from skyseg_edge.metrics import confusion_matrix
 
 #: Stage weights w1..w4 of the paper's weighted sum (Table "Impact of Weighting Factors").
 PAPER_STAGE_WEIGHTS = (0.1, 0.2, 0.3, 0.4)
@@ -181,9 +182,8 @@ def oracle_cell_scores(coarse_labels: np.ndarray, ground_truth: np.ndarray, grid
     if coarse_labels.shape != ground_truth.shape:
         raise ValueError(f"coarse labels {coarse_labels.shape} and ground truth {ground_truth.shape} differ")
     valid = ground_truth != ignore_index
-    truth, labels = ground_truth[valid].astype(np.int64), coarse_labels[valid].astype(np.int64)
-    classes = int(max(truth.max(initial=0), labels.max(initial=0))) + 1
-    confusion = np.bincount(truth * classes + labels, minlength=classes * classes).reshape(classes, classes)
+    classes = int(max(ground_truth[valid].max(initial=0), coarse_labels[valid].max(initial=0))) + 1
+    confusion = confusion_matrix(coarse_labels, np.where(valid, ground_truth, IGNORE_INDEX), classes)
     intersection = np.diag(confusion).astype(np.float64)
     union = confusion.sum(0) + confusion.sum(1) - intersection
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -27,7 +27,7 @@ ALLOWED: dict[str, set[str]] = {
     "metrics": {"data"},
     "models": {"atomic", "data"},
     "adapt": {"config", "models", "protocol"},
-    "selection": {"data"},
+    "selection": {"data", "metrics"},
     "fusion": set(),
     "emulation": {"arguments", "models", "protocol", "data", "atomic"},
     "config": {"arguments", "data", "fusion", "protocol", "selection"},
