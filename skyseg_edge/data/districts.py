@@ -171,8 +171,8 @@ def build_district_layout(rng: np.random.Generator, hw: tuple[int, int], gsd_m: 
     layout.roads.extend(mains)
     homes = kind["residential"] | kind["flooded"]
     town = homes | kind["commercial"]
-    streets = lay.street_grid(rng, hw, gsd_m, 1.0)
-    layout.roads.extend(_clip_roads(streets, homes, 2.0 / gsd_m))
+    streets = _clip_roads(lay.street_grid(rng, hw, gsd_m, 1.0), homes, 2.0 / gsd_m)
+    layout.roads.extend(streets)
     for road in layout.roads:
         occupancy.take_line(road)
     lay.add_sidewalks(rng, layout, gsd_m)
@@ -187,8 +187,7 @@ def build_district_layout(rng: np.random.Generator, hw: tuple[int, int], gsd_m: 
     fields = _restricted(occupancy, kind["fields"])
     lay.add_fields(rng, layout, fields, gsd_m, int(round(FIELDS_PER_HA * hectares["fields"])))
     _merge(occupancy, fields, kind["fields"])
-    streets_and_town_mains = [road for road in layout.roads if not road.main] + _clip_roads(mains, town, 2.0 / gsd_m)
-    lay.add_traffic(rng, layout, gsd_m, BUILT_TRAFFIC, streets_and_town_mains)
+    lay.add_traffic(rng, layout, gsd_m, BUILT_TRAFFIC, streets + _clip_roads(mains, town, 2.0 / gsd_m))
     lay.add_traffic(rng, layout, gsd_m, BUILT_TRAFFIC * RURAL_TRAFFIC_SHARE, _clip_roads(mains, ~town, 2.0 / gsd_m))
 
     forest = cv2.resize(kind["forest"].astype(np.uint8), (max(2, hw[1] // 8), max(2, hw[0] // 8)),
