@@ -3,7 +3,8 @@
 Suites: volume, latency, scaling, overhead, transport, models, algorithms, and `all` (these seven, the
 runtime's, in that order); kernel (the link model against a tbf-shaped veth pair, root), calibration
 (the device model against the paper), flops (rewrites the stored FLOP table), resolution,
-corruptions, bn_normalisation, bn_gate (the BN gate's bound); the fault suites chaos (process kills, stops and restarts and a
+corruptions, bn_normalisation, bn_gate (the BN gate's bound), team_size (what each follower adds,
+adapted and not, on the world of districts); the fault suites chaos (process kills, stops and restarts and a
 lossy link during a mission), soak (resident memory over a long mission) and fuzz (mutated
 messages from an outsider on the swarm's keys). Each writes bench/results/SUITE-TIMESTAMP.json (machine, git commit, options, figures),
 PNG plots beside it, its swarm runs under bench/results/runs/TIMESTAMP/, and prints Markdown
@@ -40,6 +41,7 @@ from bench import (
     resolution,
     scaling,
     soak,
+    team_size,
     transport,
     volume,
 )
@@ -49,7 +51,7 @@ from bench.harness import RESULTS_DIR, BenchError, Options, run_suite
 ALL = tuple(suite.NAME for suite in (volume, latency, scaling, overhead, transport, models, algorithms))
 SUITES = {suite.NAME: suite for suite in (volume, latency, scaling, overhead, transport, models, algorithms, kernel,
                                           calibration, flops, resolution, corruptions, bn_normalisation, bn_gate,
-                                          compression, chaos, soak, fuzz)}
+                                          team_size, compression, chaos, soak, fuzz)}
 
 
 def follower_counts(text: str) -> tuple[int, ...]:
@@ -109,7 +111,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--leader-weights", default="", help="leader checkpoint (default: the shipped one)")
     p.add_argument("--follower-weights", default="", help="follower checkpoint (default: the shipped one)")
     p.add_argument("--threads", type=positive, default=2,
-                   help="torch threads of the models and bn_normalisation suites (default 2)")
+                   help="torch threads of the models, bn_normalisation, bn_gate and team_size suites (default 2)")
     return p
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-from bench import calibration, harness, missions, plots, volume
+from bench import calibration, harness, missions, plots, team_size, volume
 from bench.__main__ import follower_counts
 from bench.harness import FigureMismatch, Options, markdown_table
 from skyseg_edge.nodes.stages import FOLLOWER_PATH
@@ -166,6 +166,26 @@ def test_without_matplotlib_a_suite_keeps_its_figures_and_says_why_no_charts(tmp
 
 def test_markdown_table():
     assert markdown_table(["a", "b"], [[1, 2]]) == "| a | b |\n| --- | ---: |\n| 1 | 2 |"
+
+
+def test_team_size_flies_every_team_adapted_and_not_and_puts_the_two_side_by_side():
+    table = team_size.team_table()
+    runs = [row.run for row in table.rows]
+    assert len(set(runs)) == len(runs) == 2 * (1 + len(team_size.SELECTORS) * team_size.MAX_FOLLOWERS)
+    for adapt in (True, False):
+        teams = {(run.selection.selector, run.followers) for run in runs if run.adapt == adapt and run.followers}
+        assert teams == {(s, n) for s in team_size.SELECTORS for n in range(1, team_size.MAX_FOLLOWERS + 1)}
+        assert sum(run.adapt == adapt and run.followers == 0 for run in runs) == 1
+    assert {row.fusion for row in table.rows if row.run.followers} == {"probability"}
+
+    def row(selection, followers, adapt, miou, background):
+        return {"selection": selection, "followers": followers, "adapt": adapt, "miou": miou,
+                "iou": {"background": background, "tree": 80.0, "grass": 85.0}}
+
+    text = team_size.markdown({"rows": [row("", 0, True, 75.5, 87.0), row("oracle", 2, True, 81.25, 84.5),
+                                        row("", 0, False, 75.75, 87.5), row("oracle", 2, False, 82.5, 89.0)]})
+    assert text.splitlines()[2:] == ["| leader only | 75.50 | 75.75 | -0.25 | 87.00 / 87.50 | 80.00 / 80.00 | 85.00 / 85.00 |",
+                                     "| oracle L-2F | 81.25 | 82.50 | -1.25 | 84.50 / 89.00 | 80.00 / 80.00 | 85.00 / 85.00 |"]
 
 
 def test_calibration_sets_the_device_model_against_every_paper_figure():
