@@ -32,13 +32,17 @@ def confusion_matrix(prediction: np.ndarray, ground_truth: np.ndarray, num_class
     return counts.reshape(num_classes, num_classes)
 
 
+def class_unions(confusion: np.ndarray) -> np.ndarray:
+    """Per class, the pixels labelled it or truly it (the union of its IoU), float64."""
+    confusion = confusion.astype(np.float64)
+    return confusion.sum(axis=0) + confusion.sum(axis=1) - np.diag(confusion)
+
+
 def iou_per_class(confusion: np.ndarray) -> np.ndarray:
     """IoU of every class from a confusion matrix; NaN where a class never occurs."""
-    confusion = confusion.astype(np.float64)
-    true_positive = np.diag(confusion)
-    union = confusion.sum(axis=0) + confusion.sum(axis=1) - true_positive
+    union = class_unions(confusion)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(union > 0, true_positive / union, np.nan)
+        return np.where(union > 0, np.diag(confusion) / union, np.nan)
 
 
 def mean_iou(confusion: np.ndarray) -> float:

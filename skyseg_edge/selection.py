@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from skyseg_edge.data.classes import IGNORE_INDEX
-from skyseg_edge.metrics import confusion_matrix
+from skyseg_edge.metrics import class_unions, confusion_matrix, iou_per_class
 
 #: Stage weights w1..w4 of the paper's weighted sum (Table "Impact of Weighting Factors").
 PAPER_STAGE_WEIGHTS = (0.1, 0.2, 0.3, 0.4)
@@ -184,11 +184,10 @@ def oracle_cell_scores(coarse_labels: np.ndarray, ground_truth: np.ndarray, grid
     valid = ground_truth != ignore_index
     classes = int(max(ground_truth[valid].max(initial=0), coarse_labels[valid].max(initial=0))) + 1
     confusion = confusion_matrix(coarse_labels, np.where(valid, ground_truth, IGNORE_INDEX), classes)
-    intersection = np.diag(confusion).astype(np.float64)
-    union = confusion.sum(0) + confusion.sum(1) - intersection
+    union = class_unions(confusion)
     with np.errstate(divide="ignore", invalid="ignore"):
         gain_truth = np.where(union > 0, 1.0 / union, 0.0)
-        gain_label = np.where(union > 0, intersection / union**2, 0.0)
+        gain_label = np.where(union > 0, np.nan_to_num(iou_per_class(confusion)) / union, 0.0)
     cost = np.zeros(ground_truth.shape, dtype=np.float64)
     wrong = valid & (coarse_labels != ground_truth)
     cost[wrong] = gain_truth[ground_truth[wrong]] + gain_label[coarse_labels[wrong]]
